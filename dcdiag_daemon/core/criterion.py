@@ -1,0 +1,168 @@
+"""The identifiability criteria: rank (eq. 7) and the decision criterion (eq. 19).
+
+Eq. 19:  min_k det(A~_k)^n * det(C_k) > gamma,  n = 3.
+
+det C_k is taken at its low worst case prod(1 - h_i) (eq. 10): the factor
+that makes the product smallest for a positive det A~_k, so a drive is never
+judged identifiable on the strength of a lucky sensor.
+
+Where eq. 22 divides by the measured speed the formula breaks; each step
+therefore gets a verdict before it gets a value:
+
+==========  ===========================================  ==================
+verdict     condition (w = omega^(k), w* = omega*(k+1))  eq. 19 value
+==========  ===========================================  ==================
+INVALID     w or w* is nan or infinite                    nan, not evaluated
+STANDSTILL  |w| < omega_min and |w*| < omega_min          nan, not evaluated
+STALLED     |w*| >= omega_min and |w| < omega_min         -inf, judged
+REVERSAL    both >= omega_min, opposite signs             nan, not evaluated
+EVALUATED   otherwise                                     det(A~)^3 * det C
+==========  ===========================================  ==================
+
+STALLED is the limit of the formula (w*/w -> inf, det A~ -> -inf): a drive
+commanded to move that does not, a jam or a lost speed reading, the case the
+criterion exists to catch.  A REVERSAL step linearises across omega = 0,
+where eq. 20 is undefined; its value would be large and positive and look
+healthy, so it is not evaluated.  A drive that decelerates towards rest
+(|w| >= omega_min, |w*| < omega_min) is evaluated as usual.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from .measuring import det_c_lower
+from .model import N_STATES, det_state_matrix, det_state_matrix_array
+from .profile import DriveProfile, MotorParameters
+
+RANK_RTOL = 1e-9
+"""Eq. 7 counts a singular value as non-zero when it exceeds RANK_RTOL times the largest."""
+
+
+class Verdict(IntEnum):
+    """What a step's inputs allow the criterion to say; see the module table."""
+
+    EVALUATED = 0
+    STALLED = 1
+    STANDSTILL = 2
+    REVERSAL = 3
+    INVALID = 4
+
+    @property
+    def judged(self) -> bool:
+        """True where the step counts for the decision (EVALUATED, STALLED)."""
+        return self <= Verdict.STALLED
+
+
+def observability_matrix(a: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """[C^T, A^T C^T, (A^T)^2 C^T, ..., (A^T)^(n-1) C^T] of eq. 7."""
+    a = np.asarray(a, dtype=float)
+    c = np.asarray(c, dtype=float)
+    n = a.shape[0]
+    if a.shape != (n, n):
+        raise ValueError(f"state matrix A must be square; got shape {a.shape}")
+    if c.ndim != 2 or c.shape[1] != n:
+        raise ValueError(f"measurement matrix C must have {n} columns; got shape {c.shape}")
+    blocks = [c.T]
+    for _ in range(n - 1):
+        blocks.append(a.T @ blocks[-1])
+    return np.hstack(blocks)
+
+
+def observability_rank(a: np.ndarray, c: np.ndarray, rtol: float = RANK_RTOL) -> int:
+    """The rank of eq. 7, counting singular values above rtol * the largest."""
+    s = np.linalg.svd(observability_matrix(a, c), compute_uv=False)
+    if s.size == 0 or s[0] == 0.0:
+        return 0
+    return int(np.count_nonzero(s > rtol * s[0]))
+
+
+def rank_criterion(a: np.ndarray, c: np.ndarray, rtol: float = RANK_RTOL) -> bool:
+    """Eq. 7: the drive is observable / identifiable at this step when the rank is n."""
+    return observability_rank(a, c, rtol) == np.asarray(a).shape[0]
+
+
+@dataclass(frozen=True)
+class Criterion:
+    """Eq. 19 for one drive: the profile's model, step, det C and omega_min."""
+
+    motor: MotorParameters
+    step: float
+    det_c: float
+    omega_min: float
+    gamma: float
+
+    @classmethod
+    def from_profile(cls, profile: DriveProfile) -> "Criterion":
+        return cls(
+            motor=profile.motor,
+            step=profile.step,
+            det_c=det_c_lower(profile.accuracy.as_tuple()),
+            omega_min=profile.omega_min,
+            gamma=profile.gamma,
+        )
+
+    def verdict(self, w_measured: float, w_planned: float) -> Verdict:
+        """The verdict of one step (module table)."""
+        if not (math.isfinite(w_measured) and math.isfinite(w_planned)):
+            return Verdict.INVALID
+        moving = abs(w_measured) >= self.omega_min
+        commanded = abs(w_planned) >= self.omega_min
+        if not moving:
+            return Verdict.STALLED if commanded else Verdict.STANDSTILL
+        if commanded and (w_measured > 0.0) != (w_planned > 0.0):
+            return Verdict.REVERSAL
+        return Verdict.EVALUATED
+
+    def evaluate(self, w_measured: float, w_planned: float) -> tuple[Verdict, float]:
+        """(verdict, eq. 19 value det(A~_k)^n * det C) of one step."""
+        verdict = self.verdict(w_measured, w_planned)
+        if verdict is Verdict.EVALUATED:
+            det_a = det_state_matrix(self.motor, self.step, w_measured, w_planned)
+            return verdict, det_a**N_STATES * self.det_c
+        if verdict is Verdict.STALLED:
+            return verdict, -math.inf
+        return verdict, math.nan
+
+    def verdicts(self, w_measured, w_planned) -> np.ndarray:
+        """The verdicts of many steps, as an int8 array of ``Verdict`` values."""
+        w = np.asarray(w_measured, dtype=float)
+        w_star = np.asarray(w_planned, dtype=float)
+        moving = np.abs(w) >= self.omega_min
+        commanded = np.abs(w_star) >= self.omega_min
+        reversal = moving & commanded & ((w > 0.0) != (w_star > 0.0))
+        out = np.full(np.broadcast(w, w_star).shape, Verdict.EVALUATED, dtype=np.int8)
+        out[reversal] = Verdict.REVERSAL
+        out[~moving & commanded] = Verdict.STALLED
+        out[~moving & ~commanded] = Verdict.STANDSTILL
+        out[~(np.isfinite(w) & np.isfinite(w_star))] = Verdict.INVALID
+        return out
+
+    def evaluate_array(self, w_measured, w_planned) -> tuple[np.ndarray, np.ndarray]:
+        """(verdicts, eq. 19 values) of many steps; agrees with ``evaluate`` step by step."""
+        verdicts = self.verdicts(w_measured, w_planned)
+        det_a = det_state_matrix_array(self.motor, self.step, w_measured, w_planned)
+        values = np.where(verdicts == Verdict.EVALUATED, det_a**N_STATES * self.det_c, np.nan)
+        values[verdicts == Verdict.STALLED] = -np.inf
+        return verdicts, values
+
+    def identifiable(self, minimum: float) -> bool:
+        """The decision of eq. 19 for a window's minimum: min > gamma."""
+        return minimum > self.gamma
+
+
+def window_minimum(values: np.ndarray, window: int) -> np.ndarray:
+    """The minimum of eq. 19 over each run of ``window`` consecutive judged values.
+
+    Element j is min(values[j : j + window]); the input holds judged steps only.
+    """
+    values = np.asarray(values, dtype=float)
+    if window < 1:
+        raise ValueError(f"window must be at least 1 step; got {window}")
+    if values.size < window:
+        return np.empty(0)
+    return np.lib.stride_tricks.sliding_window_view(values, window).min(axis=-1)
