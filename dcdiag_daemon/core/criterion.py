@@ -146,7 +146,8 @@ class Criterion:
         """(verdicts, eq. 19 values) of many steps; agrees with ``evaluate`` step by step."""
         verdicts = self.verdicts(w_measured, w_planned)
         det_a = det_state_matrix_array(self.motor, self.step, w_measured, w_planned)
-        values = np.where(verdicts == Verdict.EVALUATED, det_a**N_STATES * self.det_c, np.nan)
+        with np.errstate(over="ignore", invalid="ignore"):  # only where not EVALUATED
+            values = np.where(verdicts == Verdict.EVALUATED, det_a**N_STATES * self.det_c, np.nan)
         values[verdicts == Verdict.STALLED] = -np.inf
         return verdicts, values
 

@@ -95,7 +95,7 @@ def det_state_matrix_array(p: MotorParameters, step: float, w_measured, w_planne
     w_measured = np.asarray(w_measured, dtype=float)
     w_planned = np.asarray(w_planned, dtype=float)
     t = step
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         a22 = 2.0 - t * p.kfr / p.J - w_planned / w_measured
     return (1.0 - t * p.R / p.L) * a22 + t * t * p.kE * p.kM / (p.L * p.J)
 

@@ -64,6 +64,50 @@ class DecisionSettings:
 
 
 @dataclass(frozen=True)
+class SignalRef:
+    """A signal of a frame layout: DBC message name and signal name."""
+
+    message: str
+    signal: str
+
+    def __str__(self) -> str:
+        return f"{self.message}.{self.signal}"
+
+
+@dataclass(frozen=True)
+class FrameLayout:
+    """Where a drive's measurements travel on the bus, by the names of a DBC file.
+
+    ``id_offset`` is added to each DBC message's frame id: CANopen PDOs are
+    defined once at their base COB-ID (0x180, 0x280) and each node adds its
+    node id.  ``voltage`` is optional; ``sync`` says that a SYNC frame marks
+    the step boundary.
+    """
+
+    dbc: str
+    id_offset: int
+    current: SignalRef
+    speed: SignalRef
+    position: SignalRef
+    planned_speed: SignalRef
+    voltage: SignalRef | None
+    sync: bool
+    timeout: float
+
+    def roles(self) -> dict[str, SignalRef]:
+        """Role name -> signal, for the roles this layout carries."""
+        roles = {
+            "current": self.current,
+            "speed": self.speed,
+            "position": self.position,
+            "planned_speed": self.planned_speed,
+        }
+        if self.voltage is not None:
+            roles["voltage"] = self.voltage
+        return roles
+
+
+@dataclass(frozen=True)
 class DriveProfile:
     """One drive as the diagnostic daemon knows it."""
 
@@ -78,4 +122,23 @@ class DriveProfile:
     omega_min: float
     limits: Limits
     decision: DecisionSettings = field(default_factory=DecisionSettings)
+    frames: FrameLayout | None = None
+    trajectory: str = "cnc"
     source: str = ""
+    """The file the profile was read from, for messages; empty when built in code."""
+
+
+EULER_ACCURACY_RATIO = 0.15
+"""Forward Euler (eq. 4) keeps the electrical pole error near 1 % only for T <= 0.15 L/R."""
+
+
+def profile_warnings(profile: DriveProfile) -> list[str]:
+    """What is valid but unwise in a profile, as sentences for the user."""
+    warnings = []
+    tau = profile.motor.L / profile.motor.R
+    if profile.step > EULER_ACCURACY_RATIO * tau:
+        warnings.append(
+            f"step T = {profile.step * 1e3:g} ms exceeds {EULER_ACCURACY_RATIO} L/R = "
+            f"{EULER_ACCURACY_RATIO * tau * 1e3:.3g} ms: forward Euler (eq. 4) loses accuracy"
+        )
+    return warnings

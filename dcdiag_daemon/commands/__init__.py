@@ -1,0 +1,1 @@
+"""The subcommands of ``dcdiag-daemon``: one module each, with ``add_subparser``."""
