@@ -1,0 +1,329 @@
+"""Fault history that survives restarts, ``kill -9`` and power loss.
+
+Every raise and clear of a fault is appended as one JSON line to
+``history.jsonl`` in the state directory, then flushed and ``os.fsync``-ed
+before :meth:`FaultHistory.append` returns. When the file would grow past
+``max_bytes`` it is rotated: ``history.jsonl`` becomes ``history.jsonl.1``,
+``.1`` becomes ``.2``, ... and the oldest beyond ``backups`` is deleted.
+
+At start-up :meth:`FaultHistory.recent` reads the last events back across
+the rotated files. A line cut short by a crash mid-write (or zero-filled by
+the file system after a power loss) is skipped and counted, never fatal; the
+next append first ends such a torn line so it cannot swallow a good record.
+
+One line, as written::
+
+    {"timestamp": "2024-05-01T12:00:00.000Z", "drive": "x-axis", "node_id": 3,
+     "fault": "winding_resistance", "action": "raise", "metric": 7.81,
+     "message": "criterion above threshold"}
+
+(on one line). The caller supplies the wall-clock timestamp; nothing here
+reads a clock.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Optional, Union
+
+__all__ = [
+    "DEFAULT_STATE_DIRECTORY",
+    "HISTORY_FILENAME",
+    "RAISE",
+    "CLEAR",
+    "FaultEvent",
+    "FaultHistory",
+    "state_directory",
+    "utc_timestamp",
+]
+
+log = logging.getLogger(__name__)
+
+#: Where the history lives when ``$STATE_DIRECTORY`` is unset; the unit's
+#: ``StateDirectory=dcdiag-daemon`` gives the same path under systemd.
+DEFAULT_STATE_DIRECTORY = "/var/lib/dcdiag-daemon"
+HISTORY_FILENAME = "history.jsonl"
+RAISE = "raise"
+CLEAR = "clear"
+_ACTIONS = (RAISE, CLEAR)
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+def state_directory(environ: Mapping[str, str] = os.environ) -> Path:
+    """The directory for the history: ``$STATE_DIRECTORY`` or the default.
+
+    systemd sets ``$STATE_DIRECTORY`` from ``StateDirectory=``; with several
+    directories it is a colon-separated list, of which the first is used.
+    """
+    value = environ.get("STATE_DIRECTORY", "")
+    first = value.split(":", 1)[0]
+    return Path(first) if first else Path(DEFAULT_STATE_DIRECTORY)
+
+
+def utc_timestamp(when: datetime) -> str:
+    """ISO 8601 UTC with milliseconds and ``Z``: ``2024-05-01T12:00:00.123Z``.
+
+    *when* must be timezone-aware (e.g. ``datetime.now(timezone.utc)``).
+    """
+    if when.tzinfo is None or when.utcoffset() is None:
+        raise ValueError(f"timestamp {when!r} has no time zone; pass an aware datetime")
+    utc = when.astimezone(timezone.utc)
+    return utc.strftime("%Y-%m-%dT%H:%M:%S.") + f"{utc.microsecond // 1000:03d}Z"
+
+
+def _parse_utc(text: str) -> datetime:
+    # Python 3.10's fromisoformat does not accept "Z".
+    value = text[:-1] + "+00:00" if text.endswith("Z") else text
+    parsed = datetime.fromisoformat(value)
+    if parsed.utcoffset() != timezone.utc.utcoffset(None):
+        raise ValueError(f"timestamp {text!r} is not UTC (no Z or +00:00 suffix)")
+    return parsed
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    """One raise or clear of a fault on one drive.
+
+    :param timestamp: wall-clock time, ISO 8601 in UTC (see :func:`utc_timestamp`).
+    :param drive: the drive's name from its profile.
+    :param node_id: the drive's node id on the bus.
+    :param fault: the fault kind, e.g. ``"winding_resistance"``.
+    :param action: :data:`RAISE` or :data:`CLEAR`.
+    :param metric: the value that decided it, or None. JSON has no NaN or
+        infinity: a non-finite metric is stored, and read back, as None.
+    :param message: free text for people.
+    """
+
+    timestamp: str
+    drive: str
+    node_id: int
+    fault: str
+    action: str
+    metric: Optional[float]
+    message: str
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.timestamp, str):
+            raise TypeError(f"timestamp must be an ISO 8601 string, got {self.timestamp!r}")
+        _parse_utc(self.timestamp)  # raises ValueError naming the bad value
+        for name in ("drive", "fault", "message"):
+            if not isinstance(getattr(self, name), str):
+                raise TypeError(f"{name} must be a string, got {getattr(self, name)!r}")
+        if (isinstance(self.node_id, bool) or not isinstance(self.node_id, int)
+                or self.node_id < 0):
+            raise ValueError(f"node_id must be a non-negative integer, got {self.node_id!r}")
+        if self.action not in _ACTIONS:
+            raise ValueError(f"action must be one of {_ACTIONS}, got {self.action!r}")
+        if self.metric is not None:
+            if isinstance(self.metric, bool) or not isinstance(self.metric, (int, float)):
+                # numpy floats are float subclasses and pass.
+                raise TypeError(f"metric must be a float or None, got {self.metric!r}")
+            metric = float(self.metric)
+            object.__setattr__(self, "metric", metric if math.isfinite(metric) else None)
+
+    def to_json(self) -> str:
+        """One line of JSON, no newline inside (strings are escaped)."""
+        return json.dumps(asdict(self), ensure_ascii=False, allow_nan=False,
+                          separators=(",", ":"))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "FaultEvent":
+        """Rebuild from a parsed line; KeyError/TypeError/ValueError if invalid."""
+        return cls(
+            timestamp=data["timestamp"],
+            drive=data["drive"],
+            node_id=data["node_id"],
+            fault=data["fault"],
+            action=data["action"],
+            metric=data["metric"],
+            message=data["message"],
+        )
+
+
+class FaultHistory:
+    """Append-only, size-rotated, fsync-ed JSON-lines history in *directory*.
+
+    :param directory: created if missing (under systemd: ``$STATE_DIRECTORY``).
+    :param max_bytes: rotate before a write would make the current file
+        larger than this; one record larger than it still gets a file alone.
+    :param backups: how many rotated files to keep (``history.jsonl.1`` ..
+        ``.N``); 0 keeps only the current file.
+
+    Not thread-safe: one writer (the daemon loop) per directory.
+    """
+
+    def __init__(self, directory: PathLike, *, max_bytes: int = 1024 * 1024,
+                 backups: int = 5, filename: str = HISTORY_FILENAME) -> None:
+        if max_bytes <= 0:
+            raise ValueError(f"max_bytes must be positive, got {max_bytes}")
+        if backups < 0:
+            raise ValueError(f"backups must be >= 0, got {backups}")
+        self.directory = Path(directory)
+        self.max_bytes = max_bytes
+        self.backups = backups
+        self.filename = filename
+        #: Lines skipped as unreadable by the last :meth:`recent` call.
+        self.skipped_lines = 0
+        self._fd: Optional[int] = None
+        self._size = 0
+
+    # -- paths ---------------------------------------------------------------
+
+    @property
+    def path(self) -> Path:
+        """The current file, ``<directory>/history.jsonl``."""
+        return self.directory / self.filename
+
+    def paths(self) -> list[Path]:
+        """All files that may hold events, newest first (existing or not)."""
+        return [self.path] + [self.directory / f"{self.filename}.{i}"
+                              for i in range(1, self.backups + 1)]
+
+    # -- writing -------------------------------------------------------------
+
+    def append(self, event: FaultEvent) -> None:
+        """Write *event* as one line and fsync it before returning.
+
+        Raises OSError if the disk refuses (full, read-only): the caller
+        decides whether that is fatal.
+        """
+        line = (event.to_json() + "\n").encode("utf-8")
+        fd = self._open()
+        if self._size > 0 and self._size + len(line) > self.max_bytes:
+            self._rotate()
+            fd = self._open()
+        try:
+            _write_all(fd, line)
+            os.fsync(fd)
+        except OSError:
+            # Part of the line may be on disk: reopen next time, which ends
+            # a torn line before the next record.
+            self.close()
+            raise
+        self._size += len(line)
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> "FaultHistory":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _open(self) -> int:
+        if self._fd is not None:
+            return self._fd
+        self.directory.mkdir(parents=True, exist_ok=True)
+        created = not self.path.exists()
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC,
+                     0o640)
+        try:
+            size = os.fstat(fd).st_size
+            if size > 0 and _last_byte(self.path) != b"\n":
+                # A torn line from a crash: end it here, so it stays one bad
+                # line (skipped on reading) and the next record starts clean.
+                _write_all(fd, b"\n")
+                os.fsync(fd)
+                size += 1
+            if created:
+                _fsync_directory(self.directory)
+        except BaseException:
+            os.close(fd)
+            raise
+        self._fd, self._size = fd, size
+        return fd
+
+    def _rotate(self) -> None:
+        self.close()
+        files = self.paths()
+        if self.backups == 0:
+            os.unlink(files[0])
+        else:
+            oldest = files[-1]
+            if oldest.exists():
+                os.unlink(oldest)
+            for newer, older in zip(reversed(files[:-1]), reversed(files[1:])):
+                if newer.exists():
+                    os.replace(newer, older)
+        _fsync_directory(self.directory)
+
+    # -- reading -------------------------------------------------------------
+
+    def recent(self, n: int) -> list[FaultEvent]:
+        """The last *n* events across the rotated files, oldest first.
+
+        Unreadable lines (torn, zero-filled, not an event) are skipped and
+        counted in :attr:`skipped_lines`; a missing file is no error, and a
+        file that cannot be read (permissions, I/O error) is logged and
+        skipped. Never raises OSError: safe to call at start-up.
+        """
+        self.skipped_lines = 0
+        if n <= 0:
+            return []
+        newest_first: list[FaultEvent] = []
+        for path in self.paths():
+            try:
+                data = path.read_bytes()
+            except FileNotFoundError:
+                continue
+            except OSError as err:
+                # History is for people; an unreadable file must not stop
+                # the daemon from starting. (append() will raise on its own.)
+                log.warning("fault history: cannot read %s: %s", path, err)
+                continue
+            events = self._parse(path, data)
+            newest_first.extend(reversed(events))
+            if len(newest_first) >= n:
+                break
+        if self.skipped_lines:
+            log.warning("fault history: skipped %d unreadable line(s) in %s",
+                        self.skipped_lines, self.directory)
+        return list(reversed(newest_first[:n]))
+
+    def _parse(self, path: Path, data: bytes) -> list[FaultEvent]:
+        events = []
+        for number, raw in enumerate(data.split(b"\n"), start=1):
+            if not raw.strip(b" \t\r\0"):
+                if raw:  # zero-filled or blank junk, not the empty tail
+                    self.skipped_lines += 1
+                continue
+            try:
+                events.append(FaultEvent.from_dict(json.loads(raw.decode("utf-8"))))
+            except (ValueError, KeyError, TypeError, AttributeError) as err:
+                # UnicodeDecodeError and JSONDecodeError are ValueErrors.
+                self.skipped_lines += 1
+                log.debug("%s:%d: skipped unreadable line: %s", path, number, err)
+        return events
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        written = os.write(fd, view)
+        view = view[written:]
+
+
+def _last_byte(path: Path) -> bytes:
+    with open(path, "rb") as f:
+        f.seek(-1, os.SEEK_END)
+        return f.read(1)
+
+
+def _fsync_directory(directory: Path) -> None:
+    # Makes a created or renamed directory entry durable, not only the data.
+    fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
