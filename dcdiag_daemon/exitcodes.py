@@ -1,5 +1,9 @@
 """Process exit codes, as systemd's Restart=/RestartPreventExitStatus= read them."""
 
+#: Clean exit: systemd does not restart (Restart=on-failure).
 EXIT_OK = 0
+#: Runtime failure (bus lost, internal error): restarted by Restart=on-failure.
 EXIT_FAILURE = 1
-EXIT_CONFIG = 78  # EX_CONFIG from sysexits.h: bad configuration, do not restart
+#: EX_CONFIG from sysexits.h: bad configuration. The unit's
+#: RestartPreventExitStatus=78 stops a restart loop that cannot help.
+EXIT_CONFIG = 78

@@ -38,7 +38,7 @@ __all__ = [
     "HISTORY_FILENAME",
     "RAISE",
     "CLEAR",
-    "FaultEvent",
+    "HistoryRecord",
     "FaultHistory",
     "state_directory",
     "utc_timestamp",
@@ -89,7 +89,7 @@ def _parse_utc(text: str) -> datetime:
 
 
 @dataclass(frozen=True)
-class FaultEvent:
+class HistoryRecord:
     """One raise or clear of a fault on one drive.
 
     :param timestamp: wall-clock time, ISO 8601 in UTC (see :func:`utc_timestamp`).
@@ -135,7 +135,7 @@ class FaultEvent:
                           separators=(",", ":"))
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "FaultEvent":
+    def from_dict(cls, data: Mapping[str, Any]) -> "HistoryRecord":
         """Rebuild from a parsed line; KeyError/TypeError/ValueError if invalid."""
         return cls(
             timestamp=data["timestamp"],
@@ -189,7 +189,7 @@ class FaultHistory:
 
     # -- writing -------------------------------------------------------------
 
-    def append(self, event: FaultEvent) -> None:
+    def append(self, event: HistoryRecord) -> None:
         """Write *event* as one line and fsync it before returning.
 
         Raises OSError if the disk refuses (full, read-only): the caller
@@ -260,7 +260,7 @@ class FaultHistory:
 
     # -- reading -------------------------------------------------------------
 
-    def recent(self, n: int) -> list[FaultEvent]:
+    def recent(self, n: int) -> list[HistoryRecord]:
         """The last *n* events across the rotated files, oldest first.
 
         Unreadable lines (torn, zero-filled, not an event) are skipped and
@@ -271,7 +271,7 @@ class FaultHistory:
         self.skipped_lines = 0
         if n <= 0:
             return []
-        newest_first: list[FaultEvent] = []
+        newest_first: list[HistoryRecord] = []
         for path in self.paths():
             try:
                 data = path.read_bytes()
@@ -291,7 +291,7 @@ class FaultHistory:
                         self.skipped_lines, self.directory)
         return list(reversed(newest_first[:n]))
 
-    def _parse(self, path: Path, data: bytes) -> list[FaultEvent]:
+    def _parse(self, path: Path, data: bytes) -> list[HistoryRecord]:
         events = []
         for number, raw in enumerate(data.split(b"\n"), start=1):
             if not raw.strip(b" \t\r\0"):
@@ -299,7 +299,7 @@ class FaultHistory:
                     self.skipped_lines += 1
                 continue
             try:
-                events.append(FaultEvent.from_dict(json.loads(raw.decode("utf-8"))))
+                events.append(HistoryRecord.from_dict(json.loads(raw.decode("utf-8"))))
             except (ValueError, KeyError, TypeError, AttributeError) as err:
                 # UnicodeDecodeError and JSONDecodeError are ValueErrors.
                 self.skipped_lines += 1

@@ -33,22 +33,11 @@ from collections.abc import Mapping, MutableMapping
 from typing import Optional
 
 __all__ = [
-    "EXIT_OK",
-    "EXIT_FAILURE",
-    "EXIT_CONFIG",
     "Notifier",
     "WatchdogPacer",
 ]
 
 log = logging.getLogger(__name__)
-
-#: Clean exit: systemd does not restart (Restart=on-failure).
-EXIT_OK = 0
-#: Runtime failure (bus lost, internal error): restarted by Restart=on-failure.
-EXIT_FAILURE = 1
-#: EX_CONFIG from sysexits.h: bad configuration. The unit's
-#: RestartPreventExitStatus=78 stops a restart loop that cannot help.
-EXIT_CONFIG = 78
 
 _ENV_SOCKET = "NOTIFY_SOCKET"
 _ENV_WATCHDOG_USEC = "WATCHDOG_USEC"

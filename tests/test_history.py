@@ -18,7 +18,7 @@ from dcdiag_daemon.history import (
     CLEAR,
     DEFAULT_STATE_DIRECTORY,
     RAISE,
-    FaultEvent,
+    HistoryRecord,
     FaultHistory,
     state_directory,
     utc_timestamp,
@@ -27,9 +27,9 @@ from dcdiag_daemon.history import (
 REPO = Path(__file__).resolve().parents[1]
 
 
-def event(i: int, action: str = RAISE, metric: float | None = None) -> FaultEvent:
+def event(i: int, action: str = RAISE, metric: float | None = None) -> HistoryRecord:
     """Events of equal serialized length for i < 10 (fixed-width fields)."""
-    return FaultEvent(
+    return HistoryRecord(
         timestamp=f"2024-05-01T12:00:0{i}.000Z",
         drive="x-axis",
         node_id=3,
@@ -45,7 +45,7 @@ def event(i: int, action: str = RAISE, metric: float | None = None) -> FaultEven
 
 def test_one_event_is_one_json_line_with_the_documented_fields(tmp_path):
     with FaultHistory(tmp_path) as h:
-        h.append(FaultEvent("2024-05-01T12:00:00.000Z", "x-axis", 3,
+        h.append(HistoryRecord("2024-05-01T12:00:00.000Z", "x-axis", 3,
                             "winding_resistance", RAISE, 7.81, "criterion above threshold"))
     text = (tmp_path / "history.jsonl").read_text("utf-8")
     assert text.endswith("\n") and text.count("\n") == 1
@@ -62,7 +62,7 @@ def test_one_event_is_one_json_line_with_the_documented_fields(tmp_path):
 
 def test_newline_in_a_message_does_not_split_the_record(tmp_path):
     with FaultHistory(tmp_path) as h:
-        h.append(FaultEvent("2024-05-01T12:00:00.000Z", "y", 1, "k", CLEAR, None, "a\nb"))
+        h.append(HistoryRecord("2024-05-01T12:00:00.000Z", "y", 1, "k", CLEAR, None, "a\nb"))
     lines = (tmp_path / "history.jsonl").read_bytes().splitlines()
     assert len(lines) == 1
     assert json.loads(lines[0])["message"] == "a\nb"
@@ -91,11 +91,11 @@ def test_utc_timestamp_refuses_a_naive_datetime():
 @pytest.mark.parametrize("stamp", ["2024-05-01T14:00:00+02:00", "yesterday", "2024-05-01T12:00:00"])
 def test_event_refuses_a_timestamp_that_is_not_iso_utc(stamp):
     with pytest.raises(ValueError):
-        FaultEvent(stamp, "x", 1, "k", RAISE, 1.0, "m")
+        HistoryRecord(stamp, "x", 1, "k", RAISE, 1.0, "m")
 
 
 def test_event_accepts_plus_zero_offset_as_utc():
-    FaultEvent("2024-05-01T12:00:00+00:00", "x", 1, "k", RAISE, 1.0, "m")
+    HistoryRecord("2024-05-01T12:00:00+00:00", "x", 1, "k", RAISE, 1.0, "m")
 
 
 @pytest.mark.parametrize("field,value", [("action", "raised"), ("node_id", -1), ("node_id", True)])
@@ -104,7 +104,7 @@ def test_event_refuses_bad_values(field, value):
                   fault="k", action=RAISE, metric=1.0, message="m")
     kwargs[field] = value
     with pytest.raises(ValueError, match=field):
-        FaultEvent(**kwargs)
+        HistoryRecord(**kwargs)
 
 
 def test_state_directory_from_environment():
@@ -295,16 +295,16 @@ def test_damaged_lines_in_the_middle_are_skipped(tmp_path):
 CHILD = textwrap.dedent(
     """
     import json, sys
-    from dcdiag_daemon.history import FaultEvent, FaultHistory
+    from dcdiag_daemon.history import HistoryRecord, FaultHistory
     history = FaultHistory(sys.argv[1])
-    history.append(FaultEvent(**json.loads(sys.argv[2])))
+    history.append(HistoryRecord(**json.loads(sys.argv[2])))
     print("appended", flush=True)
     sys.stdin.read()  # block until killed; never close the history
     """
 )
 
 
-def append_then_kill(directory: Path, ev: FaultEvent) -> None:
+def append_then_kill(directory: Path, ev: HistoryRecord) -> None:
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     child = subprocess.Popen(
         [sys.executable, "-c", CHILD, str(directory), ev.to_json()],

@@ -17,7 +17,7 @@ import uuid
 
 import pytest
 
-from dcdiag_daemon import notify
+from dcdiag_daemon import exitcodes
 from dcdiag_daemon.notify import Notifier, WatchdogPacer
 
 
@@ -185,9 +185,9 @@ def test_send_to_an_unbound_abstract_name_never_raises():
 
 
 def test_exit_codes_follow_sysexits():
-    assert notify.EXIT_OK == 0 == os.EX_OK
-    assert notify.EXIT_FAILURE == 1
-    assert notify.EXIT_CONFIG == 78 == os.EX_CONFIG
+    assert exitcodes.EXIT_OK == 0 == os.EX_OK
+    assert exitcodes.EXIT_FAILURE == 1
+    assert exitcodes.EXIT_CONFIG == 78 == os.EX_CONFIG
 
 
 # -- watchdog pacer -------------------------------------------------------------
