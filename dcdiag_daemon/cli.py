@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from . import __version__
-from .commands import check, figure1
+from .commands import check, figure1, run
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -16,6 +16,8 @@ def build_parser() -> argparse.ArgumentParser:
         "of their state-space model.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    run.add_arguments(parser)
+    parser.set_defaults(run=run.run_daemon)
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
     for command in (check, figure1):
         command.add_subparser(subparsers)
@@ -25,9 +27,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not hasattr(args, "run"):
-        parser.print_help()
-        return 2
     return args.run(args)
 
 

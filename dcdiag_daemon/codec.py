@@ -1,0 +1,225 @@
+"""Bytes in, readings out: the frame layouts of the profiles' DBC files.
+
+cantools reads the DBC files and is the reference; for the layouts in use,
+each frame id gets a precompiled ``struct.Struct`` that unpacks every signal
+the profiles need in one call (byte-aligned integer and float signals, as
+CiA 402 PDOs and most drive layouts are).  Any other signal is decoded by
+cantools itself.  Either way a frame is checked like cantools checks it:
+its length, finite values, and each signal's DBC range.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cantools
+
+from .core.profile import DriveProfile
+from .profiles import ProfileError
+
+SYNC_ID = 0x080  # CANopen SYNC
+EMCY_BASE = 0x080  # CANopen EMCY: 0x080 + node id
+EXTENDED = 1 << 31  # route key bit of 29-bit frames
+
+SHIPPED_DRIVES = Path(__file__).parent / "drives"
+SHIPPED_DBC = SHIPPED_DRIVES / "dcdiag.dbc"
+
+
+def route_key(can_id: int, is_extended: bool) -> int:
+    """One int per frame identity: 11-bit and 29-bit ids of equal value differ."""
+    return can_id | EXTENDED if is_extended else can_id
+
+
+class MalformedFrame(ValueError):
+    """A frame of a known id whose content cannot be a measurement; ``kind`` says why."""
+
+    def __init__(self, kind: str, detail: str):
+        self.kind = kind
+        super().__init__(detail)
+
+
+@dataclass(frozen=True)
+class Target:
+    drive: int  # index into the profiles
+    role: str
+    minimum: float
+    maximum: float
+
+
+@dataclass(frozen=True)
+class Route:
+    """What one frame id carries: its targets, and how to get their values from the bytes."""
+
+    message: str
+    length: int
+    targets: tuple[Target, ...]
+    unpack: Callable[[bytes], Sequence[float]]
+    precompiled: bool
+
+
+@lru_cache(maxsize=None)
+def load_dbc(path: str) -> cantools.database.Database:
+    return cantools.database.load_file(path)
+
+
+_INT_FORMATS = {(8, True): "b", (8, False): "B", (16, True): "h", (16, False): "H",
+                (32, True): "i", (32, False): "I", (64, True): "q", (64, False): "Q"}
+_FLOAT_FORMATS = {32: "f", 64: "d"}
+
+
+def _byte_layout(signal) -> tuple[int, str, str] | None:
+    """(byte offset, struct code, byte order) of a byte-aligned signal, else None."""
+    if signal.multiplexer_ids or signal.is_multiplexer:
+        return None
+    code = _FLOAT_FORMATS.get(signal.length) if signal.is_float else _INT_FORMATS.get((signal.length, signal.is_signed))
+    if code is None:
+        return None
+    if signal.byte_order == "little_endian" and signal.start % 8 == 0:
+        return signal.start // 8, code, "<"
+    if signal.byte_order == "big_endian" and signal.start % 8 == 7:  # DBC start = MSB of the first byte
+        return signal.start // 8, code, ">"
+    return None
+
+
+def _compile(message, signals) -> tuple[Callable[[bytes], Sequence[float]], bool]:
+    """One struct for all ``signals`` when they allow it, else cantools' own decode."""
+    layouts = [_byte_layout(s) for s in signals]
+    orders = {layout[2] for layout in layouts if layout}
+    if all(layouts) and len(orders) == 1:
+        fields, pos = [], 0
+        order = sorted(range(len(signals)), key=lambda i: layouts[i][0])
+        for i in order:
+            offset, code, _ = layouts[i]
+            if offset < pos:  # overlapping signals: leave it to cantools
+                break
+            fields.append(("x" * (offset - pos)) + code)
+            pos = offset + struct.calcsize(code)
+        else:
+            unpacker = struct.Struct(orders.pop() + "".join(fields))
+            scale = [0.0] * len(signals)
+            offs = [0.0] * len(signals)
+            for rank, i in enumerate(order):
+                scale[rank], offs[rank] = float(signals[i].scale), float(signals[i].offset)
+            inverse = [order.index(i) for i in range(len(signals))]
+            raw_unpack = unpacker.unpack_from
+
+            def unpack(data: bytes) -> list[float]:
+                raw = raw_unpack(data)
+                return [raw[r] * scale[r] + offs[r] for r in inverse]
+
+            return unpack, True
+    names = [s.name for s in signals]
+
+    def unpack_cantools(data: bytes) -> list[float]:
+        decoded = message.decode(data, decode_choices=False, scaling=True)
+        return [float(decoded[n]) for n in names]
+
+    return unpack_cantools, False
+
+
+class FrameDecoder:
+    """Routes for every frame id the profiles name, validated against their DBC files."""
+
+    def __init__(self, profiles: Sequence[DriveProfile]):
+        wanted: dict[int, tuple[object, list[Target], list]] = {}
+        self.sync_drives = tuple(i for i, p in enumerate(profiles) if p.frames and p.frames.sync)
+        for index, profile in enumerate(profiles):
+            layout = profile.frames
+            if layout is None:
+                raise ProfileError(profile.source, "frames", "is required to judge a drive on a bus")
+            db = self._database(profile)
+            for role, ref in layout.roles().items():
+                key_name = f"frames.{role}"
+                try:
+                    message = db.get_message_by_name(ref.message)
+                except KeyError:
+                    raise ProfileError(profile.source, key_name,
+                                       f"no message {ref.message!r} in {layout.dbc}") from None
+                try:
+                    signal = message.get_signal_by_name(ref.signal)
+                except KeyError:
+                    raise ProfileError(profile.source, key_name,
+                                       f"no signal {ref.signal!r} in message {ref.message} of {layout.dbc}") from None
+                key = route_key(message.frame_id + layout.id_offset, message.is_extended_frame)
+                if key == route_key(SYNC_ID, False) and self.sync_drives:
+                    raise ProfileError(profile.source, key_name, "frame id 0x080 is the SYNC frame")
+                entry = wanted.setdefault(key, (message, [], []))
+                if entry[0].name != message.name or entry[0].length != message.length:
+                    raise ProfileError(profile.source, key_name,
+                                       f"frame id {key & ~EXTENDED:#x} is already {entry[0].name} of another profile")
+                minimum = -math.inf if signal.minimum is None else float(signal.minimum)
+                maximum = math.inf if signal.maximum is None else float(signal.maximum)
+                entry[1].append(Target(index, role, minimum, maximum))
+                entry[2].append(signal)
+        self.routes: dict[int, Route] = {}
+        for key, (message, targets, signals) in wanted.items():
+            unpack, precompiled = _compile(message, signals)
+            self.routes[key] = Route(message.name, message.length, tuple(targets), unpack, precompiled)
+
+    @staticmethod
+    def _database(profile: DriveProfile):
+        try:
+            return load_dbc(profile.frames.dbc)
+        except Exception as err:  # cantools raises several kinds for a bad file
+            raise ProfileError(profile.source, "frames.dbc", f"cannot load {profile.frames.dbc}: {err}") from None
+
+    def filter_ids(self) -> list[tuple[int, bool]]:
+        """(can_id, is_extended) of every frame to receive, SYNC included where used."""
+        ids = [(k & ~EXTENDED, bool(k & EXTENDED)) for k in self.routes]
+        if self.sync_drives:
+            ids.append((SYNC_ID, False))
+        return sorted(ids)
+
+    def decode(self, route: Route, data: bytes) -> Sequence[float]:
+        """The values of ``route``'s targets in ``data``; MalformedFrame if they cannot be."""
+        if len(data) != route.length:
+            raise MalformedFrame("length", f"{route.message}: {len(data)} bytes, expected {route.length}")
+        values = route.unpack(data)
+        for target, value in zip(route.targets, values):
+            if not math.isfinite(value):
+                raise MalformedFrame("non_finite", f"{route.message}: {target.role} is {value}")
+            if not target.minimum <= value <= target.maximum:
+                raise MalformedFrame(
+                    "out_of_range", f"{route.message}: {target.role} = {value:g} outside "
+                    f"[{target.minimum:g}, {target.maximum:g}]")
+        return values
+
+
+# -- alarm frames ---------------------------------------------------------
+
+# DcdiagAlarm of drives/dcdiag.dbc, in CiA 301 EMCY framing:
+# error code u16, error register u8, DriveId u8, Fault u8, Metric i16 (x 0.001), Counter u8.
+ALARM_STRUCT = struct.Struct("<HBBBhB")
+ERROR_CODE_DEVICE_SPECIFIC = 0xFF00
+ERROR_REGISTER_GENERIC = 0x01
+ERROR_REGISTER_MANUFACTURER = 0x80
+METRIC_SCALE = 0.001
+DEFAULT_NODE_ID = 0x7E  # the daemon's own node id: alarms at COB-ID 0x0FE
+
+
+def alarm_can_id(node_id: int) -> int:
+    return EMCY_BASE + node_id
+
+
+def encode_alarm(drive_id: int, fault: int, metric: float, counter: int, any_active: bool) -> bytes:
+    """The 8 data bytes of a DcdiagAlarm; ``fault`` 0 clears.
+
+    The metric is clamped to the signal's range, so minus infinity (a stalled
+    drive) reads -32.768 and nan reads 0.
+    """
+    error_code = ERROR_CODE_DEVICE_SPECIFIC + fault if fault else 0
+    register = (ERROR_REGISTER_GENERIC | ERROR_REGISTER_MANUFACTURER) if any_active else 0
+    return ALARM_STRUCT.pack(error_code, register, drive_id, fault, _metric_raw(metric), counter & 0xFF)
+
+
+def _metric_raw(metric: float) -> int:
+    if math.isnan(metric):
+        return 0
+    if math.isinf(metric):
+        return -32768 if metric < 0 else 32767
+    return max(-32768, min(32767, round(metric / METRIC_SCALE)))

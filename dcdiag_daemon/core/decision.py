@@ -1,0 +1,91 @@
+"""Turning per-step judgements into faults: debounce and hysteresis.
+
+A detector judges each step: passed, failed, or not judged (standstill,
+reversal, invalid input).  A ``Debouncer`` raises a fault when at least
+``raise_count`` of the last ``window`` judged steps failed, and clears it only
+after ``clear_count`` judged steps in a row passed.  Steps that are not
+judged change nothing: a fault raised before the drive came to rest stays
+raised until the drive shows, by moving, that it is well again.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from enum import Enum, IntEnum
+
+from .profile import DecisionSettings
+
+
+class FaultKind(IntEnum):
+    """Fault codes; the values are the ``Fault`` value table of drives/dcdiag.dbc."""
+
+    CLEARED = 0
+    UNIDENTIFIABLE = 1  # eq. 19 failed
+    MEASURING_SYSTEM = 2  # the measuring system lost the accuracy eq. 17 assumes
+    LIMIT_EXCEEDED = 3  # a technical limit of the drive (current, voltage, speed)
+    NO_DATA = 4  # the drive's frames stopped
+    BUS = 5  # the bus itself is down or in error
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+
+class Transition(Enum):
+    RAISE = "raise"
+    CLEAR = "clear"
+
+
+@dataclass(frozen=True)
+class Judgement:
+    """One detector's word on one step: ``passed`` is None where it could not judge."""
+
+    passed: bool | None
+    value: float
+    reason: str = ""
+
+
+class Debouncer:
+    """m-of-n raise, n-in-a-row clear; keeps the window's minimum value (eq. 19's min)."""
+
+    def __init__(self, settings: DecisionSettings):
+        self.settings = settings
+        self.active = False
+        self._failed: deque[bool] = deque(maxlen=settings.window)
+        self._values: deque[float] = deque(maxlen=settings.window)
+        self._failures = 0
+        self._passes_in_a_row = 0
+
+    def reset(self) -> None:
+        """Forget the window (after a gap); an active fault stays active."""
+        self._failed.clear()
+        self._values.clear()
+        self._failures = 0
+        self._passes_in_a_row = 0
+
+    @property
+    def window_minimum(self) -> float:
+        """min over the judged steps of the window, nan before the first."""
+        return min(self._values) if self._values else math.nan
+
+    def update(self, judgement: Judgement) -> Transition | None:
+        """Account one step; return RAISE or CLEAR when the decision changes."""
+        if judgement.passed is None:
+            return None
+        failed = not judgement.passed
+        if len(self._failed) == self._failed.maxlen and self._failed[0]:
+            self._failures -= 1
+        self._failed.append(failed)
+        self._values.append(judgement.value)
+        self._failures += failed
+        self._passes_in_a_row = 0 if failed else self._passes_in_a_row + 1
+        if not self.active and self._failures >= self.settings.raise_count:
+            self.active = True
+            self._passes_in_a_row = 0
+            return Transition.RAISE
+        if self.active and self._passes_in_a_row >= self.settings.clear_count:
+            self.active = False
+            return Transition.CLEAR
+        return None

@@ -1,0 +1,28 @@
+"""Eq. 19 as a detector: det(A~_k)^n * det C > gamma for each judged step."""
+
+from __future__ import annotations
+
+from ..criterion import Criterion, Verdict
+from ..decision import FaultKind, Judgement
+from ..profile import DriveProfile
+from ..sample import Sample
+
+REASONS = {v: v.name.lower() for v in Verdict}
+
+
+class IdentifiabilityDetector:
+    kind = FaultKind.UNIDENTIFIABLE
+
+    def __init__(self, profile: DriveProfile):
+        self.criterion = Criterion.from_profile(profile)
+        self.last_verdict = Verdict.STANDSTILL
+
+    def judge(self, sample: Sample) -> Judgement:
+        verdict, value = self.criterion.evaluate(sample.speed, sample.planned_speed)
+        self.last_verdict = verdict
+        if not verdict.judged:
+            return Judgement(None, value, REASONS[verdict])
+        return Judgement(value > self.criterion.gamma, value, REASONS[verdict])
+
+    def reset(self) -> None:
+        """Eq. 19 looks at one step at a time: nothing to forget."""

@@ -1,0 +1,32 @@
+"""The drive's technical limits (current, voltage, speed), which bound the linearised model."""
+
+from __future__ import annotations
+
+import math
+
+from ..decision import FaultKind, Judgement
+from ..profile import DriveProfile
+from ..sample import Sample
+
+
+class LimitDetector:
+    """Fails a step where |I|, |U| or |omega| exceeds its limit; the value is the largest |x|/limit."""
+
+    kind = FaultKind.LIMIT_EXCEEDED
+
+    def __init__(self, profile: DriveProfile):
+        lim = profile.limits
+        self._inverse = (1.0 / lim.current, 1.0 / lim.voltage, 1.0 / lim.speed)
+
+    def judge(self, sample: Sample) -> Judgement:
+        i, u, w = self._inverse
+        ratios = (abs(sample.current) * i, abs(sample.speed) * w)
+        if not math.isnan(sample.voltage):
+            ratios += (abs(sample.voltage) * u,)
+        if any(math.isnan(r) for r in ratios):
+            return Judgement(None, math.nan, "invalid")
+        worst = max(ratios)
+        return Judgement(worst <= 1.0, worst, "")
+
+    def reset(self) -> None:
+        """Each step stands alone."""

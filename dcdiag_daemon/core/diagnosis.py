@@ -1,0 +1,85 @@
+"""The diagnosis of one drive: its detectors, their debouncers, and silence.
+
+``observe`` takes each complete step; ``check_silence`` is called with the
+current time (the wall clock live, the log's clock in replay) and raises
+"no data" when no complete step has come for longer than the timeout.  A
+drive not heard from since the start gets a longer grace: drive controllers
+start after the gateway, and a burst of alarms at power-on is no news.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+from .decision import Debouncer, FaultKind, Judgement, Transition
+from .detectors import Detector, default_detectors
+from .profile import DriveProfile
+from .sample import Sample
+
+DEFAULT_TIMEOUT = 0.05  # s, for profiles without a frame layout (simulation)
+DEFAULT_STARTUP_GRACE = 5.0  # s a drive never heard from gets before "no data"
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    """A fault raised or cleared at ``time``; ``value`` is the metric that decided it."""
+
+    time: float
+    kind: FaultKind
+    transition: Transition
+    value: float
+
+
+class DriveDiagnosis:
+    def __init__(self, profile: DriveProfile, start_time: float, detectors: list[Detector] | None = None,
+                 startup_grace: float = DEFAULT_STARTUP_GRACE):
+        self.profile = profile
+        self.detectors = detectors if detectors is not None else default_detectors(profile)
+        self.debouncers = [Debouncer(profile.decision) for _ in self.detectors]
+        self.timeout = profile.frames.timeout if profile.frames else DEFAULT_TIMEOUT
+        self.startup_grace = max(startup_grace, self.timeout)
+        self.last_sample: Sample | None = None
+        self.last_judgements: list[Judgement] = [Judgement(None, math.nan)] * len(self.detectors)
+        self.last_seen = start_time
+        self.silent = False
+        self.steps_judged = 0
+        self.not_evaluated: Counter[str] = Counter()
+
+    @property
+    def active(self) -> list[FaultKind]:
+        """Faults active now, detectors' first, then no data."""
+        kinds = [d.kind for d, b in zip(self.detectors, self.debouncers) if b.active]
+        return kinds + [FaultKind.NO_DATA] if self.silent else kinds
+
+    def observe(self, sample: Sample) -> list[FaultEvent]:
+        events = []
+        self.last_seen = sample.time
+        if self.silent:
+            self.silent = False
+            events.append(FaultEvent(sample.time, FaultKind.NO_DATA, Transition.CLEAR, math.nan))
+        if not sample.continuous:
+            for detector, debouncer in zip(self.detectors, self.debouncers):
+                detector.reset()
+                debouncer.reset()
+        self.last_sample = sample
+        for i, (detector, debouncer) in enumerate(zip(self.detectors, self.debouncers)):
+            judgement = detector.judge(sample)
+            self.last_judgements[i] = judgement
+            if i == 0:
+                if judgement.passed is None:
+                    self.not_evaluated[judgement.reason] += 1
+                else:
+                    self.steps_judged += 1
+            transition = debouncer.update(judgement)
+            if transition is not None:  # a raise comes on a failing step: its value decided it
+                events.append(FaultEvent(sample.time, detector.kind, transition, judgement.value))
+        return events
+
+    def check_silence(self, now: float) -> FaultEvent | None:
+        limit = self.timeout if self.last_sample is not None else self.startup_grace
+        if not self.silent and now - self.last_seen > limit:
+            self.silent = True
+            return FaultEvent(now, FaultKind.NO_DATA, Transition.RAISE, now - self.last_seen)
+        return None

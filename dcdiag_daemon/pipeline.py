@@ -1,0 +1,103 @@
+"""From frames to fault events: decode, assemble steps, judge, decide.
+
+Transport-free: it is handed ``(can_id, data, timestamp)`` and flags, never a
+``can.Message`` or a bus, so the live daemon, replay and the benchmarks run
+the very same path.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from .codec import SYNC_ID, FrameDecoder, MalformedFrame, route_key
+from .core.assembly import StepAssembler
+from .core.diagnosis import DEFAULT_STARTUP_GRACE, DriveDiagnosis, FaultEvent
+from .core.profile import DriveProfile
+
+SYNC_KEY = route_key(SYNC_ID, False)
+
+
+@dataclass
+class Drive:
+    """One drive's state in the pipeline."""
+
+    profile: DriveProfile
+    assembler: StepAssembler
+    diagnosis: DriveDiagnosis
+    malformed: Counter = field(default_factory=Counter)
+
+
+@dataclass
+class FrameCounts:
+    """Frames seen by kind: what the status line and the live view show."""
+
+    received: int = 0
+    unknown: int = 0
+    remote: int = 0
+    error_frames: int = 0
+    malformed: int = 0
+
+
+class Pipeline:
+    def __init__(self, profiles: Sequence[DriveProfile], start_time: float,
+                 startup_grace: float = DEFAULT_STARTUP_GRACE):
+        self.decoder = FrameDecoder(profiles)
+        self.drives = [
+            Drive(p, StepAssembler(p.frames.roles(), p.step, p.frames.sync),
+                  DriveDiagnosis(p, start_time, startup_grace=startup_grace))
+            for p in profiles
+        ]
+        self.counts = FrameCounts()
+        self._routes = self.decoder.routes
+        self._sync_assemblers = [self.drives[i].assembler for i in self.decoder.sync_drives]
+
+    def on_frame(self, can_id: int, data: bytes, timestamp: float, *, is_extended: bool = False,
+                 is_remote: bool = False) -> list[tuple[Drive, FaultEvent]]:
+        """One received data or remote frame; error frames go to ``on_error_frame``."""
+        self.counts.received += 1
+        key = route_key(can_id, is_extended)
+        route = self._routes.get(key)
+        if route is None:
+            if key == SYNC_KEY and self._sync_assemblers and not is_remote:
+                for assembler in self._sync_assemblers:
+                    assembler.on_sync(timestamp)
+            else:
+                self.counts.unknown += 1
+            return []
+        if is_remote:
+            self.counts.remote += 1
+            return []
+        try:
+            values = self.decoder.decode(route, data)
+        except MalformedFrame as err:
+            self.counts.malformed += 1
+            for drive in {t.drive for t in route.targets}:
+                self.drives[drive].malformed[err.kind] += 1
+            return []
+        events = []
+        for target, value in zip(route.targets, values):
+            drive = self.drives[target.drive]
+            sample = drive.assembler.on_value(target.role, value, timestamp)
+            if sample is not None:
+                events.extend((drive, e) for e in drive.diagnosis.observe(sample))
+        return events
+
+    def on_error_frame(self) -> None:
+        self.counts.received += 1
+        self.counts.error_frames += 1
+
+    def check_silence(self, now: float) -> list[tuple[Drive, FaultEvent]]:
+        """'No data' for every drive whose steps stopped coming."""
+        events = []
+        for drive in self.drives:
+            event = drive.diagnosis.check_silence(now)
+            if event is not None:
+                events.append((drive, event))
+        return events
+
+    def interrupt(self) -> None:
+        """The bus was down: no step may be assembled or judged across the gap."""
+        for drive in self.drives:
+            drive.assembler.reset()

@@ -1,0 +1,219 @@
+"""What the daemon shows: a status snapshot, built from the live objects, and its plain lines.
+
+The snapshot is plain data (JSON-ready), so the terminal lines, the rich
+live view and ``monitor`` over a socket all render the same thing.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+
+from .core.decision import FaultKind, Transition
+from .core.diagnosis import FaultEvent
+from .core.model import det_state_matrix
+from .pipeline import Drive, Pipeline
+
+BITS_PER_FRAME = 118  # an 8-byte 11-bit frame with typical stuffing (can.md)
+SPARK_POINTS = 60
+EVENT_LINES = 12
+
+
+@dataclass(frozen=True)
+class EventLine:
+    time: float  # wall clock
+    priority: int  # syslog: 3 err, 4 warning, 5 notice, 6 info
+    text: str
+
+
+@dataclass(frozen=True)
+class DriveStatus:
+    name: str
+    node_id: int
+    state: str  # ok, fault, at rest, no data, waiting
+    current: float
+    speed: float
+    position: float
+    planned_speed: float
+    voltage: float
+    det_a: float
+    value: float  # eq. 19 value of the last step, nan when not evaluated
+    window_min: float  # the paper's min over the decision window
+    gamma: float
+    steps_judged: int
+    steps_per_s: float
+    active: tuple[str, ...]
+    not_evaluated: dict[str, int]
+    malformed: dict[str, int]
+    spark: tuple[float, ...]
+    last_fault: str
+    last_fault_time: float | None
+
+    @property
+    def margin(self) -> float:
+        return self.value - self.gamma
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    time: float
+    bus: str
+    bus_state: str  # opening, up, down, gone, replay
+    load_percent: float  # nan where the bitrate is unknown
+    frames_per_s: float
+    frames: dict[str, int]
+    error_frames: dict[str, int]
+    alarms: dict[str, int]
+    errors: int  # exceptions caught on the receive path
+    drives: tuple[DriveStatus, ...]
+    events: tuple[EventLine, ...]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Snapshot":
+        data = dict(data)
+        data["drives"] = tuple(DriveStatus(**{**d, "active": tuple(d["active"]), "spark": tuple(d["spark"])})
+                               for d in data["drives"])
+        data["events"] = tuple(EventLine(**e) for e in data["events"])
+        return cls(**data)
+
+
+@dataclass
+class _DriveHistory:
+    spark: deque = field(default_factory=lambda: deque(maxlen=SPARK_POINTS))
+    judged_before: int = 0
+    rate: float = 0.0
+    last_fault: str = ""
+    last_fault_time: float | None = None
+
+
+class StatusTracker:
+    """Keeps what a snapshot needs beyond the pipeline: rates, sparklines, recent events."""
+
+    def __init__(self, pipeline: Pipeline, bus: str, bitrate: int | None, now: float):
+        self.pipeline = pipeline
+        self.bus = bus
+        self.bitrate = bitrate
+        self.bus_state = "opening"
+        self.events: deque[EventLine] = deque(maxlen=EVENT_LINES)
+        self.errors = 0
+        self.error_frames: dict[str, int] = {}
+        self._history = [_DriveHistory() for _ in pipeline.drives]
+        self._rate_time = now
+        self._frames_before = 0
+        self.frames_per_s = 0.0
+
+    def replace_pipeline(self, pipeline: Pipeline) -> None:
+        self.pipeline = pipeline
+        self._history = [_DriveHistory() for _ in pipeline.drives]
+
+    def add_event(self, now: float, priority: int, text: str) -> EventLine:
+        line = EventLine(now, priority, text)
+        self.events.append(line)
+        return line
+
+    def fault_event(self, drive: Drive, event: FaultEvent, now: float) -> EventLine:
+        index = self.pipeline.drives.index(drive)
+        history = self._history[index]
+        history.last_fault = event.kind.label if event.transition is Transition.RAISE else f"{event.kind.label} cleared"
+        history.last_fault_time = now
+        return self.add_event(now, *describe_event(drive, event))
+
+    def sample(self, now: float) -> None:
+        """Called a few times a second: sparkline points and rates."""
+        elapsed = now - self._rate_time
+        if elapsed >= 1.0:
+            received = self.pipeline.counts.received
+            self.frames_per_s = (received - self._frames_before) / elapsed
+            self._frames_before = received
+            for drive, history in zip(self.pipeline.drives, self._history):
+                judged = drive.diagnosis.steps_judged
+                history.rate = (judged - history.judged_before) / elapsed
+                history.judged_before = judged
+            self._rate_time = now
+        for drive, history in zip(self.pipeline.drives, self._history):
+            history.spark.append(drive.diagnosis.last_judgements[0].value)
+
+    def snapshot(self, now: float, alarms: dict[str, int]) -> Snapshot:
+        load = math.nan if not self.bitrate else 100.0 * self.frames_per_s * BITS_PER_FRAME / self.bitrate
+        drives = tuple(_drive_status(d, h) for d, h in zip(self.pipeline.drives, self._history))
+        return Snapshot(
+            time=now, bus=self.bus, bus_state=self.bus_state, load_percent=load,
+            frames_per_s=self.frames_per_s, frames=asdict(self.pipeline.counts),
+            error_frames=dict(self.error_frames), alarms=alarms, errors=self.errors,
+            drives=drives, events=tuple(self.events),
+        )
+
+
+def _drive_status(drive: Drive, history: _DriveHistory) -> DriveStatus:
+    d, p = drive.diagnosis, drive.profile
+    s = d.last_sample
+    nan = math.nan
+    judgement = d.last_judgements[0]
+    active = tuple(k.label for k in d.active)
+    if d.silent:
+        state = "no data"
+    elif s is None:
+        state = "waiting"
+    elif active:
+        state = "fault"
+    elif judgement.passed is None:
+        state = "at rest" if judgement.reason == "standstill" else judgement.reason
+    else:
+        state = "ok"
+    det_a = nan
+    if s is not None and judgement.passed is not None and math.isfinite(judgement.value):
+        det_a = det_state_matrix(p.motor, p.step, s.speed, s.planned_speed)
+    return DriveStatus(
+        name=p.name, node_id=p.node_id, state=state,
+        current=s.current if s else nan, speed=s.speed if s else nan, position=s.position if s else nan,
+        planned_speed=s.planned_speed if s else nan, voltage=s.voltage if s else nan,
+        det_a=det_a, value=judgement.value, window_min=d.debouncers[0].window_minimum, gamma=p.gamma,
+        steps_judged=d.steps_judged, steps_per_s=history.rate, active=active,
+        not_evaluated=dict(d.not_evaluated), malformed=dict(drive.malformed),
+        spark=tuple(history.spark), last_fault=history.last_fault, last_fault_time=history.last_fault_time,
+    )
+
+
+def describe_event(drive: Drive, event: FaultEvent) -> tuple[int, str]:
+    """(syslog priority, text) of a raise or clear."""
+    p = drive.profile
+    who = f"{p.name} (node {p.node_id})"
+    kind = event.kind
+    if event.transition is Transition.CLEAR:
+        return 5, f"CLEAR {who} {kind.label}"
+    if kind is FaultKind.UNIDENTIFIABLE:
+        detail = f"eq. 19 value {event.value:.4g} <= gamma {p.gamma:g}"
+    elif kind is FaultKind.LIMIT_EXCEEDED:
+        detail = f"{event.value:.2f} x its technical limit"
+    elif kind is FaultKind.NO_DATA:
+        detail = f"no complete step for {event.value:.2f} s"
+    else:
+        detail = f"metric {event.value:.4g}"
+    return 3, f"RAISE {who} {kind.label}: {detail}"
+
+
+def summary_line(snapshot: Snapshot) -> str:
+    """The periodic one-line summary (terminal, journal, sd_notify STATUS=)."""
+    judged = sum(d.steps_judged for d in snapshot.drives)
+    faults = [f"{d.name}:{k}" for d in snapshot.drives for k in d.active]
+    malformed = snapshot.frames["malformed"]
+    parts = [
+        f"bus {snapshot.bus} {snapshot.bus_state}",
+        f"{len(snapshot.drives)} drives",
+        f"{judged} steps judged",
+        f"{snapshot.frames_per_s:.0f} frames/s",
+        f"{snapshot.alarms.get('sent', 0)} alarms sent",
+    ]
+    if malformed:
+        parts.append(f"{malformed} malformed")
+    parts.append("faults: " + (", ".join(faults) if faults else "none"))
+    return "; ".join(parts)
+
+
+def clock_text(wall: float) -> str:
+    return time.strftime("%H:%M:%S", time.localtime(wall))
