@@ -34,3 +34,12 @@ def make_profile(motor=ISERMANN, step=1e-3, h=(0.01, 0.01, 0.01), omega_min=8.0,
 @pytest.fixture
 def isermann_profile():
     return make_profile()
+
+
+@pytest.fixture(autouse=True)
+def no_virtual_bus_left_open():
+    """As python-can's own suite does: a test that leaves a virtual bus open has a bug."""
+    from can.interfaces import virtual
+
+    yield
+    assert not virtual.channels, f"virtual bus channels left open: {sorted(virtual.channels)}"

@@ -1,0 +1,193 @@
+"""The daemon loop against a scripted bus: errors survived, nothing lost quietly."""
+
+import errno
+import threading
+
+import can
+import cantools
+import pytest
+
+from dcdiag_daemon.daemon import Daemon, DaemonOptions, Hooks
+from dcdiag_daemon.pipeline import Pipeline
+from dcdiag_daemon.profiles import load_profiles
+
+from .conftest import DRIVES
+
+DB = cantools.database.load_file(str(DRIVES / "dcdiag.dbc"))
+TPDO1, TPDO2 = DB.get_message_by_name("TPDO1"), DB.get_message_by_name("TPDO2")
+
+
+class Clock:
+    def __init__(self):
+        self.t = 1000.0
+
+    def __call__(self):
+        return self.t
+
+
+def step_messages(t, speed, planned, node=1):
+    return [
+        can.Message(timestamp=t, arbitration_id=0x080, data=b"", is_extended_id=False),
+        can.Message(timestamp=t, arbitration_id=0x180 + node, is_extended_id=False,
+                    data=TPDO1.encode({"PositionActual": 0.0, "VelocityActual": speed})),
+        can.Message(timestamp=t, arbitration_id=0x280 + node, is_extended_id=False,
+                    data=TPDO2.encode({"CurrentActual": 1.0, "VelocityDemand": planned, "VoltageActual": 30.0})),
+    ]
+
+
+class ScriptedBus:
+    """recv() plays a script of messages and exceptions, advancing the clock; then stops the daemon."""
+
+    def __init__(self, script, clock, daemon_ref, send_error=None):
+        self.script = list(script)
+        self.clock = clock
+        self.daemon_ref = daemon_ref
+        self.sent = []
+        self.send_error = send_error
+        self.filters = None
+        self.closed = False
+
+    def recv(self, timeout=None):
+        if not self.script:
+            self.daemon_ref[0].stop_requested.set()
+            return None
+        item = self.script.pop(0)
+        if isinstance(item, Exception):
+            raise item
+        if item is None:
+            self.clock.t += timeout
+            return None
+        self.clock.t = max(self.clock.t, item.timestamp)
+        return item
+
+    def send(self, msg, timeout=None):
+        if self.send_error is not None:
+            raise self.send_error
+        self.sent.append(msg)
+
+    def set_filters(self, filters):
+        self.filters = filters
+
+    def shutdown(self):
+        self.closed = True
+
+
+def make_daemon(scripts, listen_only=False, send_error=None, profiles=("x-axis.yaml",)):
+    """A daemon whose n-th bus opening plays scripts[n]; a script that is an exception fails the opening."""
+    clock = Clock()
+    ref = [None]
+    lines, buses = [], []
+
+    def open_bus(ids):
+        script = scripts.pop(0)
+        if isinstance(script, Exception):
+            raise script
+        if script and isinstance(script[0], can.Message):  # time passed while the bus was closed
+            clock.t = max(clock.t, script[0].timestamp)
+        bus = ScriptedBus(script, clock, ref, send_error)
+        buses.append(bus)
+        return bus
+
+    pipeline = Pipeline(load_profiles([DRIVES / p for p in profiles]), clock())
+    daemon = Daemon(open_bus, pipeline, "test", None,
+                    DaemonOptions(node_id=0x7E, listen_only=listen_only, backoff=(0.0,)),
+                    Hooks(on_line=lambda line: lines.append(line.text)), clock=clock)
+    ref[0] = daemon
+    return daemon, lines, buses, clock
+
+
+def steps(t0, n, speed, planned):
+    return [m for k in range(n) for m in step_messages(t0 + k * 1e-3, speed, planned)]
+
+
+def test_stall_raises_an_alarm_frame_that_cantools_decodes():
+    daemon, lines, buses, clock = make_daemon([steps(1000.0, 50, 100.0, 100.0) + steps(1000.05, 30, 0.0, 100.0)])
+    daemon.run()
+    alarms = [DB.decode_message(m.arbitration_id, m.data) for m in buses[0].sent]
+    assert [(a["DriveId"], str(a["Fault"])) for a in alarms] == [(1, "unidentifiable")]
+    assert any("RAISE x-axis (node 1) unidentifiable" in line for line in lines)
+    assert buses[0].closed
+
+
+def test_exception_in_the_pipeline_is_counted_logged_once_and_the_next_frame_processed(monkeypatch, caplog):
+    daemon, lines, buses, clock = make_daemon([steps(1000.0, 40, 0.0, 100.0)])
+    real = daemon.pipeline.on_frame
+    calls = {"n": 0}
+
+    def flaky(*args, **kw):
+        calls["n"] += 1
+        if calls["n"] in (5, 6, 7):
+            raise RuntimeError("injected")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(daemon.pipeline, "on_frame", flaky)
+    daemon.run()
+    assert daemon.status.errors == 3
+    assert sum("injected" in r.getMessage() for r in caplog.records) == 1
+    assert sum("ERROR handling a frame" in line for line in lines) == 1
+    assert len(buses[0].sent) == 1  # the stall was still caught
+
+
+def test_enetdown_reports_bus_down_then_up_and_judges_again():
+    down = can.CanOperationError("Failed to receive: Network is down", errno.ENETDOWN)
+    script = steps(1000.0, 5, 100.0, 100.0) + [down, None, None] + steps(1001.0, 30, 0.0, 100.0)
+    daemon, lines, buses, clock = make_daemon([script])
+    daemon.run()
+    assert any("BUS test down" in line for line in lines)
+    assert any("BUS test up" in line for line in lines)
+    assert len(buses) == 1  # the socket stays bound: no re-open
+    assert [str(DB.decode_message(m.arbitration_id, m.data)["Fault"]) for m in buses[0].sent] == ["unidentifiable"]
+
+
+def test_enodev_reopens_the_bus_with_backoff():
+    gone = can.CanOperationError("Failed to receive: No such device", errno.ENODEV)
+    daemon, lines, buses, clock = make_daemon([
+        steps(1000.0, 3, 100.0, 100.0) + [gone],
+        can.CanInitializationError("no such device"),
+        steps(1002.0, 30, 0.0, 100.0),
+    ])
+    daemon.run()
+    assert len(buses) == 2 and buses[0].closed
+    assert any("lost" in line for line in lines) and any("cannot open" in line for line in lines)
+    assert len(buses[1].sent) == 1
+
+
+def test_full_transmit_queue_drops_the_alarm_and_keeps_receiving():
+    full = can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
+    daemon, lines, buses, clock = make_daemon([steps(1000.0, 60, 0.0, 100.0)], send_error=full)
+    daemon.run()
+    assert daemon.sender.counts.dropped_queue_full == 1
+    assert daemon.pipeline.drives[0].diagnosis.steps_judged == 60
+
+
+def test_listen_only_sends_no_frame():
+    daemon, lines, buses, clock = make_daemon([steps(1000.0, 60, 0.0, 100.0)], listen_only=True)
+    daemon.run()
+    assert buses[0].sent == [] and daemon.sender.counts.suppressed_listen_only == 1
+    assert any("RAISE" in line for line in lines)
+
+
+def test_error_frames_are_counted_by_class():
+    bus_off = can.Message(timestamp=1000.0, arbitration_id=0x040, is_error_frame=True, data=bytes(8))
+    daemon, lines, buses, clock = make_daemon([[bus_off, bus_off]])
+    daemon.run()
+    assert daemon.status.error_frames == {"bus_off": 2}
+    assert daemon.pipeline.counts.error_frames == 2
+
+
+def test_stop_request_from_another_thread_ends_the_loop_promptly():
+    clock = Clock()
+    pipeline = Pipeline(load_profiles([DRIVES / "x-axis.yaml"]), clock())
+
+    class IdleBus(ScriptedBus):
+        def recv(self, timeout=None):
+            threading.Event().wait(timeout)
+            return None
+
+    bus = IdleBus([], clock, [None])
+    daemon = Daemon(lambda ids: bus, pipeline, "idle", None, DaemonOptions(node_id=0x7E))
+    thread = threading.Thread(target=daemon.run)
+    thread.start()
+    daemon.stop_requested.set()
+    thread.join(timeout=1.0)
+    assert not thread.is_alive() and bus.closed

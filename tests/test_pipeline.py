@@ -1,0 +1,119 @@
+"""Bad input through the pipeline: counted per drive and kind, never a crash or an alarm."""
+
+import struct
+
+import cantools
+import pytest
+
+from dcdiag_daemon.core.decision import FaultKind, Transition
+from dcdiag_daemon.pipeline import Pipeline
+from dcdiag_daemon.profiles import load_profiles
+
+from .conftest import DRIVES
+
+DB = cantools.database.load_file(str(DRIVES / "dcdiag.dbc"))
+TPDO1, TPDO2 = DB.get_message_by_name("TPDO1"), DB.get_message_by_name("TPDO2")
+
+
+def frames(node, speed, planned, current=1.0, position=0.0, voltage=30.0):
+    return [
+        (0x180 + node, TPDO1.encode({"PositionActual": position, "VelocityActual": speed})),
+        (0x280 + node, TPDO2.encode({"CurrentActual": current, "VelocityDemand": planned, "VoltageActual": voltage})),
+    ]
+
+
+def play(pipeline, steps, node=1, t0=0.0, **kw):
+    events = []
+    for k in range(steps):
+        t = t0 + k * 1e-3
+        events += pipeline.on_frame(0x080, b"", t)
+        for can_id, data in frames(node, **kw):
+            events += pipeline.on_frame(can_id, data, t + 1e-4)
+    return events
+
+
+@pytest.fixture
+def pipeline():
+    return Pipeline(load_profiles([DRIVES]), start_time=0.0)
+
+
+def test_healthy_steps_are_judged_and_raise_nothing(pipeline):
+    assert play(pipeline, 500, speed=100.0, planned=100.5) == []
+    x = pipeline.drives[0].diagnosis
+    assert x.steps_judged == 500 and x.active == []
+
+
+def test_stalled_drive_raises_unidentifiable_after_raise_count_steps(pipeline):
+    # default decision: 10 failing steps of the last 20 raise
+    events = play(pipeline, 9, speed=0.0, planned=100.0)
+    assert events == []
+    events = play(pipeline, 1, speed=0.0, planned=100.0, t0=0.009)
+    ((drive, event),) = events
+    assert drive.profile.name == "x-axis"
+    assert (event.kind, event.transition, event.value) == (FaultKind.UNIDENTIFIABLE, Transition.RAISE, float("-inf"))
+
+
+@pytest.mark.parametrize(
+    "can_id, data, remote, kind",
+    [
+        (0x181, b"\x00" * 7, False, "length"),
+        (0x281, b"\x00" * 9, False, "length"),
+        (0x181, b"", True, None),
+    ],
+)
+def test_bad_frames_are_counted_and_never_judged(pipeline, can_id, data, remote, kind):
+    for k in range(50):
+        pipeline.on_frame(0x080, b"", k * 1e-3)
+        assert pipeline.on_frame(can_id, data, k * 1e-3 + 1e-4, is_remote=remote) == []
+    drive = pipeline.drives[0]
+    assert drive.diagnosis.steps_judged == 0
+    if remote:
+        assert pipeline.counts.remote == 50
+    else:
+        assert drive.malformed[kind] == 50 and pipeline.counts.malformed == 50
+
+
+def test_unknown_ids_and_extended_twins_are_counted_as_unknown(pipeline):
+    pipeline.on_frame(0x123, b"\x01", 0.0)
+    pipeline.on_frame(0x181, struct.pack("<ii", 0, 0), 0.0, is_extended=True)  # 29-bit 0x181 is another frame
+    assert pipeline.counts.unknown == 2 and pipeline.counts.malformed == 0
+
+
+def test_drives_are_judged_independently(pipeline):
+    events = []
+    for k in range(30):
+        t = k * 1e-3
+        pipeline.on_frame(0x080, b"", t)
+        for node, speed in ((1, 100.0), (2, 0.0), (3, 120.0)):
+            for can_id, data in frames(node, speed=speed, planned=100.0 if node != 3 else 120.0):
+                events += pipeline.on_frame(can_id, data, t + 1e-4)
+    assert [(d.profile.name, e.kind) for d, e in events] == [("y-axis", FaultKind.UNIDENTIFIABLE)]
+
+
+def test_silent_drive_gets_no_data_after_its_timeout_and_clears_when_it_talks(pipeline):
+    play(pipeline, 10, speed=100.0, planned=100.0)
+    # last step at 9 ms; timeout 50 ms (frames.timeout default)
+    assert [e for _, e in pipeline.check_silence(0.058)] == []
+    silence = pipeline.check_silence(0.060)
+    assert [(d.profile.name, e.kind, e.transition) for d, e in silence] == [
+        ("x-axis", FaultKind.NO_DATA, Transition.RAISE)]
+    events = play(pipeline, 1, speed=100.0, planned=100.0, t0=0.1)
+    assert [(e.kind, e.transition) for _, e in events] == [(FaultKind.NO_DATA, Transition.CLEAR)]
+
+
+def test_never_heard_drives_get_the_startup_grace(pipeline):
+    assert pipeline.check_silence(4.9) == []
+    assert {d.profile.name for d, _ in pipeline.check_silence(5.1)} == {"x-axis", "y-axis", "z-axis"}
+
+
+def test_limit_exceeded_raises_its_own_fault(pipeline):
+    # x-axis current limit 12 A
+    events = play(pipeline, 20, speed=100.0, planned=100.0, current=15.0)
+    assert [(e.kind, round(e.value, 3)) for _, e in events] == [(FaultKind.LIMIT_EXCEEDED, 1.25)]
+
+
+def test_interrupt_breaks_continuity(pipeline):
+    play(pipeline, 5, speed=0.0, planned=100.0)  # 5 failures in the window
+    pipeline.interrupt()
+    # after the gap the window starts afresh: 9 more failures do not raise (10 needed)
+    assert play(pipeline, 9, speed=0.0, planned=100.0, t0=1.0) == []
