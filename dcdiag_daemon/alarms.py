@@ -30,10 +30,15 @@ class TransmitQueueFull(Exception):
     """The interface's transmit queue is full (ENOBUFS): the frame was not sent."""
 
 
+class BusUnavailable(Exception):
+    """The interface is down or gone (ENETDOWN, ENXIO): the frame was not sent."""
+
+
 @dataclass
 class AlarmCounts:
     sent: int = 0
     dropped_queue_full: int = 0  # ENOBUFS
+    dropped_bus_down: int = 0  # ENETDOWN, ENXIO
     dropped_backlog: int = 0  # waited too long behind the rate bound
     send_errors: int = 0
     suppressed_listen_only: int = 0
@@ -106,6 +111,9 @@ class AlarmSender:
             self.transmit(self.can_id, data)
         except TransmitQueueFull:
             self.counts.dropped_queue_full += 1
+            return
+        except BusUnavailable:
+            self.counts.dropped_bus_down += 1
             return
         except Exception as err:  # noqa: BLE001 - a send error must not reach the receive path
             self.counts.send_errors += 1

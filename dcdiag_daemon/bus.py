@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import can
 
-from .alarms import TransmitQueueFull
+from .alarms import BusUnavailable, TransmitQueueFull
 
 DEFAULT_INTERFACE = "socketcan"
 
@@ -65,18 +65,30 @@ def open_bus(settings: BusSettings, filter_ids: Sequence[tuple[int, bool]]) -> c
 
 
 def transmitter(bus: can.BusABC):
-    """``transmit(can_id, data)`` on ``bus``, mapping a full TX queue to TransmitQueueFull."""
+    """``transmit(can_id, data)`` on ``bus``, mapping the errors of a full or absent link."""
 
     def transmit(can_id: int, data: bytes) -> None:
         try:
             bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False), timeout=None)
         except can.CanOperationError as err:
-            # python-can reports a full queue as ENOBUFS, or as "Transmit buffer full" without a code
+            # python-can reports a full queue as ENOBUFS, or as "Transmit buffer full" without a code;
+            # a link that is down answers ENETDOWN (once more after it is up), a deleted one ENXIO.
             if err.error_code in (errno.ENOBUFS, None):
                 raise TransmitQueueFull(str(err)) from err
+            if err.error_code in (errno.ENETDOWN, errno.ENXIO, errno.ENODEV):
+                raise BusUnavailable(str(err)) from err
             raise
 
     return transmit
+
+
+def link_is_up(channel: str) -> bool | None:
+    """IFF_UP of a network interface from sysfs; None where there is no such file (not SocketCAN)."""
+    try:
+        with open(f"/sys/class/net/{channel}/flags", encoding="ascii") as f:
+            return bool(int(f.read().strip(), 16) & 0x1)
+    except (OSError, ValueError):
+        return None
 
 
 # Error frame classes (linux/can/error.h), carried in the error frame's id.

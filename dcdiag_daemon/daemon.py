@@ -57,8 +57,10 @@ class Hooks:
 class Daemon:
     def __init__(self, open_bus: Callable[[list], can.BusABC], pipeline: Pipeline, bus_name: str,
                  bitrate: int | None, options: DaemonOptions, hooks: Hooks | None = None,
-                 clock: Callable[[], float] = time.time):
+                 clock: Callable[[], float] = time.time, link_up: Callable[[], bool | None] = lambda: None):
+        """``link_up()`` tells whether the interface is up where the OS can say (SocketCAN), else None."""
         self.open_bus = open_bus
+        self.link_up = link_up
         self.pipeline = pipeline
         self.options = options
         self.hooks = hooks or Hooks()
@@ -152,6 +154,8 @@ class Daemon:
             self.sender.flush(now)
             if now >= self._next_sample:
                 self._next_sample = now + SAMPLE
+                if self.status.bus_state == "down" and self.link_up():
+                    self._bus_up(now)  # up again, though no drive has spoken yet
                 self.status.sample(now)
                 self.hooks.on_snapshot(self.snapshot(now))
             if now >= self._next_summary:

@@ -16,7 +16,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL
-from ..bus import BusConfigError, open_bus, resolve_settings
+from ..bus import BusConfigError, link_is_up, open_bus, resolve_settings
 from ..codec import DEFAULT_NODE_ID
 from ..core.decision import Transition
 from ..daemon import Daemon, DaemonOptions, Hooks
@@ -130,8 +130,9 @@ def run_daemon(args: argparse.Namespace) -> int:
     )
     options = DaemonOptions(node_id=args.node_id, listen_only=args.listen_only,
                             max_alarm_rate=args.max_alarm_rate, alarm_repeat=args.alarm_repeat)
+    link_up = (lambda: link_is_up(settings.channel)) if settings.interface == "socketcan" else (lambda: None)
     daemon = Daemon(lambda ids: open_bus(settings, ids), pipeline, settings.describe(), settings.bitrate,
-                    options, hooks)
+                    options, hooks, link_up=link_up)
     if history is not None:
         for old in history.recent(HISTORY_LINES):
             daemon.status.add_event(start, 6, f"history {old.timestamp} {old.action.upper()} {old.drive} {old.fault}")

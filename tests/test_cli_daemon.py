@@ -1,0 +1,55 @@
+"""``dcdiag-daemon --bus`` as a process: configuration errors, signals, plain lines."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from .conftest import DRIVES
+
+
+def daemon(*args, env=None, **kw):
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    environment.update(env or {})
+    return subprocess.Popen([sys.executable, "-m", "dcdiag_daemon", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=environment, **kw)
+
+
+def test_bad_profile_stops_the_start_with_78_naming_file_and_key(tmp_path):
+    bad = tmp_path / "x.yaml"
+    bad.write_text((DRIVES / "x-axis.yaml").read_text().replace("gamma: 0.04", "gamma: lots").replace(
+        "dbc: dcdiag.dbc", f"dbc: {DRIVES / 'dcdiag.dbc'}"))
+    p = daemon("--bus", "x", "--interface", "virtual", "--profiles", str(bad), "--no-tui")
+    out, err = p.communicate(timeout=30)
+    assert p.returncode == 78
+    assert f"{bad}: criterion.gamma:" in err.strip().splitlines()[-1]
+
+
+def test_unknown_interface_is_a_configuration_error():
+    p = daemon("--bus", "x", "--interface", "no-such-thing", "--profiles", str(DRIVES))
+    out, err = p.communicate(timeout=30)
+    assert p.returncode == 78 and "unknown CAN interface 'no-such-thing'" in err
+
+
+def test_channel_from_the_environment_and_a_missing_one():
+    p = daemon("--profiles", str(DRIVES), env={"CAN_INTERFACE": "no-such-thing", "CAN_CHANNEL": "x"})
+    assert p.communicate(timeout=30)[1].count("unknown CAN interface 'no-such-thing'") == 1
+    p = daemon("--profiles", str(DRIVES))
+    out, err = p.communicate(timeout=30)
+    assert p.returncode == 78 and "no CAN channel" in err
+
+
+def test_sigterm_stops_cleanly_within_a_second_with_plain_journal_lines(tmp_path):
+    p = daemon("--bus", "bench", "--interface", "virtual", "--profiles", str(DRIVES), "--no-tui",
+               "--state-dir", str(tmp_path))
+    deadline = time.monotonic() + 30
+    line = p.stderr.readline()
+    while "open" not in line and time.monotonic() < deadline:
+        line = p.stderr.readline()
+    assert line.startswith("<6>BUS bench (virtual) open; judging 3 drives")
+    started = time.monotonic()
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=10)
+    assert time.monotonic() - started < 1.0
+    assert p.returncode == 0
