@@ -46,6 +46,8 @@ def test_load_opposes_the_motion_and_acts_on_holds_only():
 def test_planned_speed_of_step_k_is_the_setpoint_at_the_next_step():
     planned = Trajectory().ramp_to(10.0, 100.0).planned_speed(15, 0.01)
     np.testing.assert_allclose(planned[[0, 4, 9, 14]], [1.0, 5.0, 10.0, 10.0])
+    later = Trajectory().ramp_to(10.0, 100.0).planned_speed(2, 0.01, first=4)
+    np.testing.assert_allclose(later, [5.0, 6.0])
 
 
 def test_displacement_is_the_area_under_the_speed():

@@ -141,9 +141,9 @@ class Trajectory:
         """Load torque M(t) (N*m, eq. 3 sign) at ``t``; 0 outside the trajectory."""
         return _per_segment(np.asarray(self.loads, dtype=float), self._segment(t))
 
-    def planned_speed(self, n_steps: int, step: float) -> np.ndarray:
-        """omega*(k+1) = omega*((k+1) T) for the telemetry steps k = 0 .. n_steps-1."""
-        return self.speed(np.arange(1, n_steps + 1) * step)
+    def planned_speed(self, n_steps: int, step: float, first: int = 0) -> np.ndarray:
+        """omega*(k+1) = omega*((k+1) T) for the telemetry steps k = first .. first+n_steps-1."""
+        return self.speed(np.arange(first + 1, first + n_steps + 1) * step)
 
 
 def _per_segment(values: np.ndarray, segment: np.ndarray) -> np.ndarray:
