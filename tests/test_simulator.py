@@ -13,7 +13,7 @@ import pytest
 
 from dcdiag_daemon.core.faults import parse_fault
 from dcdiag_daemon.core.profile import ChannelAccuracy, DriveProfile, Limits, MotorParameters
-from dcdiag_daemon.core.simulator import DriveSimulator, expm, zero_order_hold
+from dcdiag_daemon.core.simulator import ControllerGains, DriveSimulator, expm, zero_order_hold
 from dcdiag_daemon.core.trajectory import Trajectory, preset
 
 ISERMANN = DriveProfile(
@@ -265,6 +265,21 @@ def test_a_speed_step_is_current_limited_without_windup_overshoot(profile):
     assert np.abs(r.true_current).max() <= 1.01 * profile.limits.current
     assert np.abs(r.true_current).max() >= 0.99 * profile.limits.current
     assert r.true_speed[0, -1] == pytest.approx(w, rel=1e-3)
+
+
+def test_current_loop_zero_cancels_the_electrical_pole():
+    # tick 50 us: current crossover 0.25 / tick = 5000 rad/s, speed crossover 5000 / 6 = 833 rad/s
+    g = ControllerGains.tuned(M, 5e-5)
+    assert g.ki_current / g.kp_current == pytest.approx(1.52 / 6.82e-3)
+    assert g.kp_current == pytest.approx(6.82e-3 * 5000.0)
+    assert g.kp_speed == pytest.approx(1.92e-3 * 5000.0 / 6.0 / 0.33)
+
+
+def test_a_demand_beyond_the_speed_limit_is_held_at_the_limit():
+    trajectory = Trajectory().ramp_to(250.0, 687.5).hold(0.3)
+    r = DriveSimulator(ISERMANN, trajectory, seed=1).run(steps(trajectory.duration))
+    assert r.true_speed.max() <= 1.005 * 200.0
+    assert r.true_speed[0, -1] == pytest.approx(200.0, rel=1e-3)
 
 
 def test_a_demand_beyond_the_voltage_limit_settles_at_the_voltage_limited_speed():

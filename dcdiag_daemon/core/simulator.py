@@ -9,10 +9,11 @@ matrix exponential of the augmented matrix [[A, B], [0, 0]].
 The controller is what a servo drive has: a PI current loop whose zero
 cancels the electrical pole R/L, inside a PI speed loop, with back-EMF,
 speed and acceleration feed-forward, current and voltage limits from the
-profile and anti-windup by conditional integration.  It is tuned from the profile's
-nominal motor, which is all the drive's commissioning knew, and it reads
-the true current and speed: its own sensors are not the telemetry channels
-of eq. 8, so a sensor fault misleads the diagnosis, not the drive.
+profile, a speed demand clipped to the speed limit, and anti-windup by
+conditional integration.  It is tuned from the profile's nominal motor,
+which is all the drive's commissioning knew, and it reads the true current
+and speed: its own sensors are not the telemetry channels of eq. 8, so a
+sensor fault misleads the diagnosis, not the drive.
 
 The telemetry of step k, at t_k = k T, holds the readings y(k) = x(t_k)
 (1 + e) of eq. 8 (e ~ N(0, (h/3)^2) per channel) after any sensor faults,
@@ -45,7 +46,7 @@ from .trajectory import Trajectory
 TAYLOR_ORDER = 13
 TAYLOR_NORM = 0.5
 """expm scales its argument to an infinity norm <= TAYLOR_NORM, where the
-Taylor series of TAYLOR_ORDER terms errs by < 1e-15 relative."""
+Taylor series cut after TAYLOR_ORDER terms errs by about 1e-15 relative."""
 
 CURRENT_BANDWIDTH_PER_TICK = 0.25
 """Current-loop crossover times the control substep: fast, yet far from the
