@@ -14,6 +14,7 @@ from typing import Any
 import yaml
 
 from .core.measuring import measuring_system_identifiable
+from .core.trajectory import PRESETS
 from .core.profile import (
     ChannelAccuracy,
     DecisionSettings,
@@ -26,7 +27,6 @@ from .core.profile import (
 from .units import UnitError, parse_quantity
 
 PROFILE_SUFFIXES = (".yaml", ".yml")
-TRAJECTORIES = ("ramps", "reversal", "cnc")
 
 
 class ProfileError(ValueError):
@@ -198,8 +198,8 @@ def parse_profile(data: Any, source: str, path: Path | None = None) -> DriveProf
         frames = _frames(frames_section, node_id, path or Path(source))
 
     trajectory = top.text("trajectory", "cnc")
-    if trajectory not in TRAJECTORIES:
-        raise top.error("trajectory", f"expected one of {', '.join(TRAJECTORIES)}, got {trajectory!r}")
+    if trajectory not in PRESETS:
+        raise top.error("trajectory", f"expected one of {', '.join(PRESETS)}, got {trajectory!r}")
     top.finish()
     return DriveProfile(
         name=name, node_id=node_id, motor=motor, nominal_speed=nominal_speed,

@@ -12,6 +12,7 @@ from dcdiag_daemon.core.criterion import (
     Verdict,
     observability_matrix,
     observability_rank,
+    previous_plan,
     rank_criterion,
     window_minimum,
 )
@@ -64,6 +65,14 @@ def test_commanded_but_not_moving_is_judged_unidentifiable(criterion):
         assert not criterion.identifiable(value)
 
 
+def test_the_first_step_of_a_start_is_not_a_stall(criterion):
+    # told to leave rest just now: w*(k) = 0 < omega_min <= w*(k+1) = 9
+    verdict, value = criterion.evaluate(0.5, 9.0, 0.0)
+    assert verdict is Verdict.STARTING and not verdict.judged and math.isnan(value)
+    # still not moving one step later: a stall
+    assert criterion.evaluate(0.5, 10.0, 9.0)[0] is Verdict.STALLED
+
+
 def test_reversal_is_not_evaluated(criterion):
     verdict, value = criterion.evaluate(50.0, -50.0)
     assert verdict is Verdict.REVERSAL and not verdict.judged and math.isnan(value)
@@ -87,14 +96,16 @@ finite = st.floats(-300.0, 300.0)
 anything = finite | st.sampled_from([math.nan, math.inf, -math.inf, 0.0, OMEGA_MIN, -OMEGA_MIN])
 
 
-@given(anything, anything)
-def test_verdict_rules(w, w_star):
+@given(anything, anything, anything | st.none())
+def test_verdict_rules(w, w_star, before):
     c = Criterion.from_profile(make_profile(omega_min=OMEGA_MIN))
-    verdict = c.verdict(w, w_star)
+    verdict = c.verdict(w, w_star, before)
     if not (math.isfinite(w) and math.isfinite(w_star)):
         assert verdict is Verdict.INVALID
     elif abs(w) < OMEGA_MIN and abs(w_star) < OMEGA_MIN:
         assert verdict is Verdict.STANDSTILL
+    elif abs(w) < OMEGA_MIN and before is not None and not abs(before) >= OMEGA_MIN:
+        assert verdict is Verdict.STARTING
     elif abs(w) < OMEGA_MIN:
         assert verdict is Verdict.STALLED
     elif abs(w_star) >= OMEGA_MIN and w * w_star < 0:
@@ -107,9 +118,11 @@ def test_verdict_rules(w, w_star):
 def test_vectorised_evaluation_equals_scalar(pairs):
     c = Criterion.from_profile(make_profile(omega_min=OMEGA_MIN))
     w, w_star = np.array(pairs, dtype=float).T
-    verdicts, values = c.evaluate_array(w, w_star)
+    verdicts, values = c.evaluate_array(w, w_star, previous_plan(w_star))
+    before = None
     for (a, b), v, x in zip(pairs, verdicts, values):
-        verdict, value = c.evaluate(a, b)
+        verdict, value = c.evaluate(a, b, before)
+        before = b
         assert v == verdict
         if math.isnan(value):
             assert math.isnan(x)

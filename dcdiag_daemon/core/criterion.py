@@ -9,22 +9,29 @@ judged identifiable on the strength of a lucky sensor.
 Where eq. 22 divides by the measured speed the formula breaks; each step
 therefore gets a verdict before it gets a value:
 
-==========  ===========================================  ==================
-verdict     condition (w = omega^(k), w* = omega*(k+1))  eq. 19 value
-==========  ===========================================  ==================
-INVALID     w or w* is nan or infinite                    nan, not evaluated
-STANDSTILL  |w| < omega_min and |w*| < omega_min          nan, not evaluated
-STALLED     |w*| >= omega_min and |w| < omega_min         -inf, judged
-REVERSAL    both >= omega_min, opposite signs             nan, not evaluated
-EVALUATED   otherwise                                     det(A~)^3 * det C
-==========  ===========================================  ==================
+==========  ================================================  ==================
+verdict     condition (w = omega^(k), w* = omega*(k+1),       eq. 19 value
+            w*prev = omega*(k), the previous step's plan)
+==========  ================================================  ==================
+INVALID     w or w* is nan or infinite                         nan, not evaluated
+STANDSTILL  |w| < omega_min and |w*| < omega_min               nan, not evaluated
+STARTING    |w| < omega_min <= |w*|, but |w*prev| < omega_min  nan, not evaluated
+STALLED     |w| < omega_min, |w*| and |w*prev| >= omega_min    -inf, judged
+REVERSAL    both >= omega_min, opposite signs                  nan, not evaluated
+EVALUATED   otherwise                                          det(A~)^3 * det C
+==========  ================================================  ==================
 
 STALLED is the limit of the formula (w*/w -> inf, det A~ -> -inf): a drive
 commanded to move that does not, a jam or a lost speed reading, the case the
-criterion exists to catch.  A REVERSAL step linearises across omega = 0,
-where eq. 20 is undefined; its value would be large and positive and look
-healthy, so it is not evaluated.  A drive that decelerates towards rest
-(|w| >= omega_min, |w*| < omega_min) is evaluated as usual.
+criterion exists to catch.  "Commanded to move" means for two steps running:
+in the one step where a drive at rest is first told to leave it, its
+measured speed cannot have left the band below omega_min yet (STARTING);
+every start would otherwise be judged a stall.  Where the previous plan is
+not known (the first step, or after a gap) it is taken equal to w*.
+A REVERSAL step linearises across omega = 0, where eq. 20 is undefined; its
+value would be large and positive and look healthy, so it is not evaluated.
+A drive that decelerates towards rest (|w| >= omega_min, |w*| < omega_min)
+is evaluated as usual.
 """
 
 from __future__ import annotations
@@ -49,8 +56,9 @@ class Verdict(IntEnum):
     EVALUATED = 0
     STALLED = 1
     STANDSTILL = 2
-    REVERSAL = 3
-    INVALID = 4
+    STARTING = 3
+    REVERSAL = 4
+    INVALID = 5
 
     @property
     def judged(self) -> bool:
@@ -106,21 +114,26 @@ class Criterion:
             gamma=profile.gamma,
         )
 
-    def verdict(self, w_measured: float, w_planned: float) -> Verdict:
+    def verdict(self, w_measured: float, w_planned: float, w_planned_before: float | None = None) -> Verdict:
         """The verdict of one step (module table)."""
         if not (math.isfinite(w_measured) and math.isfinite(w_planned)):
             return Verdict.INVALID
         moving = abs(w_measured) >= self.omega_min
         commanded = abs(w_planned) >= self.omega_min
         if not moving:
-            return Verdict.STALLED if commanded else Verdict.STANDSTILL
+            if not commanded:
+                return Verdict.STANDSTILL
+            if w_planned_before is not None and not abs(w_planned_before) >= self.omega_min:
+                return Verdict.STARTING
+            return Verdict.STALLED
         if commanded and (w_measured > 0.0) != (w_planned > 0.0):
             return Verdict.REVERSAL
         return Verdict.EVALUATED
 
-    def evaluate(self, w_measured: float, w_planned: float) -> tuple[Verdict, float]:
+    def evaluate(self, w_measured: float, w_planned: float,
+                 w_planned_before: float | None = None) -> tuple[Verdict, float]:
         """(verdict, eq. 19 value det(A~_k)^n * det C) of one step."""
-        verdict = self.verdict(w_measured, w_planned)
+        verdict = self.verdict(w_measured, w_planned, w_planned_before)
         if verdict is Verdict.EVALUATED:
             det_a = det_state_matrix(self.motor, self.step, w_measured, w_planned)
             return verdict, det_a**N_STATES * self.det_c
@@ -128,23 +141,29 @@ class Criterion:
             return verdict, -math.inf
         return verdict, math.nan
 
-    def verdicts(self, w_measured, w_planned) -> np.ndarray:
-        """The verdicts of many steps, as an int8 array of ``Verdict`` values."""
+    def verdicts(self, w_measured, w_planned, w_planned_before=None) -> np.ndarray:
+        """The verdicts of many steps, as an int8 array of ``Verdict`` values.
+
+        ``w_planned_before`` defaults to ``w_planned``, as for ``verdict``
+        (use ``previous_plan`` for consecutive steps).
+        """
         w = np.asarray(w_measured, dtype=float)
         w_star = np.asarray(w_planned, dtype=float)
+        before = w_star if w_planned_before is None else np.asarray(w_planned_before, dtype=float)
         moving = np.abs(w) >= self.omega_min
         commanded = np.abs(w_star) >= self.omega_min
         reversal = moving & commanded & ((w > 0.0) != (w_star > 0.0))
-        out = np.full(np.broadcast(w, w_star).shape, Verdict.EVALUATED, dtype=np.int8)
+        out = np.full(np.broadcast(w, w_star, before).shape, Verdict.EVALUATED, dtype=np.int8)
         out[reversal] = Verdict.REVERSAL
         out[~moving & commanded] = Verdict.STALLED
+        out[~moving & commanded & ~(np.abs(before) >= self.omega_min)] = Verdict.STARTING
         out[~moving & ~commanded] = Verdict.STANDSTILL
         out[~(np.isfinite(w) & np.isfinite(w_star))] = Verdict.INVALID
         return out
 
-    def evaluate_array(self, w_measured, w_planned) -> tuple[np.ndarray, np.ndarray]:
+    def evaluate_array(self, w_measured, w_planned, w_planned_before=None) -> tuple[np.ndarray, np.ndarray]:
         """(verdicts, eq. 19 values) of many steps; agrees with ``evaluate`` step by step."""
-        verdicts = self.verdicts(w_measured, w_planned)
+        verdicts = self.verdicts(w_measured, w_planned, w_planned_before)
         det_a = det_state_matrix_array(self.motor, self.step, w_measured, w_planned)
         with np.errstate(over="ignore", invalid="ignore"):  # only where not EVALUATED
             values = np.where(verdicts == Verdict.EVALUATED, det_a**N_STATES * self.det_c, np.nan)
@@ -154,6 +173,12 @@ class Criterion:
     def identifiable(self, minimum: float) -> bool:
         """The decision of eq. 19 for a window's minimum: min > gamma."""
         return minimum > self.gamma
+
+
+def previous_plan(w_planned: np.ndarray) -> np.ndarray:
+    """omega*(k) for each step k of consecutive steps along the last axis; the first takes its own."""
+    w_planned = np.asarray(w_planned, dtype=float)
+    return np.concatenate([w_planned[..., :1], w_planned[..., :-1]], axis=-1)
 
 
 def window_minimum(values: np.ndarray, window: int) -> np.ndarray:

@@ -46,6 +46,8 @@ class DriveDiagnosis:
         self.silent = False
         self.steps_judged = 0
         self.not_evaluated: Counter[str] = Counter()
+        self.minimum = math.inf  # the least eq. 19 value judged so far, and when
+        self.minimum_time = math.nan
 
     @property
     def active(self) -> list[FaultKind]:
@@ -72,6 +74,8 @@ class DriveDiagnosis:
                     self.not_evaluated[judgement.reason] += 1
                 else:
                     self.steps_judged += 1
+                    if judgement.value < self.minimum:
+                        self.minimum, self.minimum_time = judgement.value, sample.time
             transition = debouncer.update(judgement)
             if transition is not None:  # a raise comes on a failing step: its value decided it
                 events.append(FaultEvent(sample.time, detector.kind, transition, judgement.value))

@@ -15,14 +15,15 @@ class IdentifiabilityDetector:
 
     def __init__(self, profile: DriveProfile):
         self.criterion = Criterion.from_profile(profile)
-        self.last_verdict = Verdict.STANDSTILL
+        self._planned_before: float | None = None  # omega*(k), from the step before
 
     def judge(self, sample: Sample) -> Judgement:
-        verdict, value = self.criterion.evaluate(sample.speed, sample.planned_speed)
-        self.last_verdict = verdict
+        verdict, value = self.criterion.evaluate(sample.speed, sample.planned_speed, self._planned_before)
+        self._planned_before = sample.planned_speed
         if not verdict.judged:
             return Judgement(None, value, REASONS[verdict])
         return Judgement(value > self.criterion.gamma, value, REASONS[verdict])
 
     def reset(self) -> None:
-        """Eq. 19 looks at one step at a time: nothing to forget."""
+        """After a gap the previous step's plan is unknown."""
+        self._planned_before = None

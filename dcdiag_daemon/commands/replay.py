@@ -1,0 +1,184 @@
+"""``dcdiag-daemon replay FILE --profiles PATH...``: the live pipeline over a recorded log.
+
+The log's timestamps are the clock: steps, silence, alarm repeats and the
+alarm rate bound all run in log time, so a replay says what the daemon
+would have said, and when.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from contextlib import nullcontext
+from pathlib import Path
+
+import can
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL, AlarmSender
+from ..bus import error_frame_kinds
+from ..codec import DEFAULT_NODE_ID
+from ..core.decision import Transition
+from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
+from ..pipeline import Pipeline
+from ..profiles import ProfileError, load_profiles
+from ..status import describe_event
+
+LOG_SUFFIXES = (".log", ".asc", ".blf")
+PERIODIC = 0.01  # s of log time between silence checks and alarm flushes, as live
+
+
+def add_subparser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "replay",
+        help="judge a recorded log as the live daemon would",
+        description="Feed a recorded log (candump .log, .asc, .blf) through the daemon's pipeline with the "
+        "log's timestamps as its clock.",
+    )
+    parser.add_argument("file", metavar="FILE", help="recorded log")
+    parser.add_argument("--profiles", nargs="+", required=True, metavar="PATH", help="profile files or folders")
+    parser.add_argument("--output", metavar="FILE", help="write the alarm frames the daemon would have sent")
+    parser.add_argument("--report", metavar="FILE.json", help="write a report per drive")
+    parser.add_argument("--node-id", type=lambda t: int(t, 0), default=DEFAULT_NODE_ID, metavar="N",
+                        help=f"the daemon's node id for the alarm frames (default {DEFAULT_NODE_ID:#x})")
+    parser.set_defaults(run=_do_replay)
+
+
+class Replay:
+    """The pipeline, the alarm sender and the fault log of one replay."""
+
+    def __init__(self, profiles, node_id: int, transmit=None):
+        self.profiles = profiles
+        self.pipeline: Pipeline | None = None
+        self.sender = AlarmSender(transmit, node_id, max_rate=DEFAULT_MAX_RATE,
+                                  repeat_interval=DEFAULT_REPEAT_INTERVAL)
+        self.faults: list[list[dict]] = [[] for _ in profiles]
+        self.first = self.last = math.nan
+        self.error_frames: dict[str, int] = {}
+        self.frames = 0
+        self._next_periodic = -math.inf
+
+    def feed(self, msg: can.Message) -> None:
+        t = msg.timestamp
+        if self.pipeline is None:
+            self.pipeline = Pipeline(self.profiles, t)
+            self.first = t
+        self.last = t
+        self.frames += 1
+        if msg.is_error_frame:
+            self.pipeline.on_error_frame()
+            for kind in error_frame_kinds(msg.arbitration_id):
+                self.error_frames[kind] = self.error_frames.get(kind, 0) + 1
+        else:
+            self._emit(self.pipeline.on_frame(msg.arbitration_id, msg.data, t, is_extended=msg.is_extended_id,
+                                              is_remote=msg.is_remote_frame), t)
+        if t >= self._next_periodic:
+            self._next_periodic = t + PERIODIC
+            self._emit(self.pipeline.check_silence(t), t)
+            self.sender.flush(t)
+
+    def _emit(self, events, t: float) -> None:
+        for drive, event in events:
+            self.sender.submit(drive.profile.node_id, event, t)
+            index = self.pipeline.drives.index(drive)
+            faults = self.faults[index]
+            if event.transition is Transition.RAISE:
+                faults.append({"kind": event.kind.label, "raised": t, "raised_offset": t - self.first,
+                               "metric": _json_number(event.value), "cleared": None, "cleared_offset": None,
+                               "message": describe_event(drive, event)[1]})
+            else:
+                for fault in reversed(faults):
+                    if fault["kind"] == event.kind.label and fault["cleared"] is None:
+                        fault["cleared"], fault["cleared_offset"] = t, t - self.first
+                        break
+
+    def report(self) -> dict:
+        drives = []
+        for index, profile in enumerate(self.profiles):
+            d = self.pipeline.drives[index] if self.pipeline else None
+            diagnosis = d.diagnosis if d else None
+            drives.append({
+                "name": profile.name,
+                "node_id": profile.node_id,
+                "steps_evaluated": diagnosis.steps_judged if d else 0,
+                "steps_not_evaluated": dict(diagnosis.not_evaluated) if d else {},
+                "incomplete_steps": d.assembler.incomplete if d else 0,
+                "malformed_frames": dict(d.malformed) if d else {},
+                "minimum_eq19": _json_number(diagnosis.minimum) if d else None,
+                "minimum_eq19_time": _json_number(diagnosis.minimum_time) if d else None,
+                "gamma": profile.gamma,
+                "faults": self.faults[index],
+            })
+        counts = vars(self.pipeline.counts) if self.pipeline else {}
+        return {"first_frame": _json_number(self.first), "last_frame": _json_number(self.last),
+                "frames": dict(counts), "error_frames": self.error_frames,
+                "alarms": vars(self.sender.counts), "drives": drives}
+
+
+def _json_number(value: float):
+    """JSON has no inf or nan: -inf (a stalled step) is written as the string "-inf", nan as null."""
+    if value is None or math.isnan(value):
+        return None
+    return value if math.isfinite(value) else ("-inf" if value < 0 else "inf")
+
+
+def _do_replay(args: argparse.Namespace) -> int:
+    try:
+        profiles = load_profiles(args.profiles)
+        if not Path(args.file).is_file():
+            raise ValueError(f"{args.file}: no such file")
+        if not args.file.endswith(LOG_SUFFIXES):
+            raise ValueError(f"{args.file}: expected a log ending in {', '.join(LOG_SUFFIXES)}")
+        if args.output and not args.output.endswith(LOG_SUFFIXES):
+            raise ValueError(f"--output {args.output}: expected a file ending in {', '.join(LOG_SUFFIXES)}")
+    except (ProfileError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_CONFIG
+    try:
+        with (can.Logger(args.output) if args.output else nullcontext()) as writer:
+            replay = Replay(profiles, args.node_id, _writer_transmit(writer, lambda: replay.last) if writer else None)
+            _run(replay, args.file)
+    except (OSError, ValueError, can.CanError) as err:
+        print(f"error: {args.file}: {err}", file=sys.stderr)
+        return EXIT_FAILURE
+    report = replay.report()
+    if args.report:
+        Path(args.report).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    print("\n".join(summary_lines(report)))
+    return EXIT_OK
+
+
+def _writer_transmit(writer, clock):
+    def transmit(can_id: int, data: bytes) -> None:
+        writer.on_message_received(can.Message(timestamp=clock(), arbitration_id=can_id, data=data,
+                                               is_extended_id=False, channel="vcan0"))
+
+    return transmit
+
+
+def _run(replay: Replay, path: str) -> None:
+    show = sys.stderr.isatty()
+    progress = Progress(TextColumn("replaying"), BarColumn(), TextColumn("{task.completed:,.0f} frames"),
+                        TimeElapsedColumn(), transient=True, disable=not show)
+    with progress:
+        task = progress.add_task("replay", total=None)
+        for n, msg in enumerate(can.LogReader(path), 1):
+            replay.feed(msg)
+            if show and n % 20_000 == 0:
+                progress.update(task, completed=n)
+
+
+def summary_lines(report: dict) -> list[str]:
+    lines = [f"{report['frames'].get('received', 0)} frames from {report['first_frame']} to {report['last_frame']} s"]
+    for d in report["drives"]:
+        skipped = ", ".join(f"{k} {v}" for k, v in sorted(d["steps_not_evaluated"].items())) or "none"
+        lines.append(f"{d['name']} (node {d['node_id']}): {d['steps_evaluated']} steps evaluated, "
+                     f"not evaluated: {skipped}; min eq. 19 {d['minimum_eq19']} (gamma {d['gamma']:g})")
+        for f in d["faults"]:
+            cleared = f"cleared at +{f['cleared_offset']:.3f} s" if f["cleared"] is not None else "still active"
+            lines.append(f"  {f['kind']} raised at +{f['raised_offset']:.3f} s, {cleared}")
+        if not d["faults"]:
+            lines.append("  no fault")
+    return lines

@@ -1,0 +1,140 @@
+"""``dcdiag-daemon simulate PROFILE...``: simulated drives onto a bus or into a log file."""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import sys
+import threading
+import time
+
+import can
+
+from ..bus import BusConfigError, open_bus, resolve_settings
+from ..core.faults import CATALOGUE, FaultSpecError, parse_fault
+from ..core.trajectory import PRESETS
+from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
+from ..profiles import ProfileError, load_profiles
+from ..simulation import SimulatedDrive, frames
+
+LOG_SUFFIXES = (".log", ".asc", ".blf")
+DEFAULT_CHANNEL = "vcan0"  # the channel named in a written log, as candump names it
+
+
+def add_subparser(subparsers) -> None:
+    catalogue = "\n".join(f"  {name:24} {text}" for name, text in CATALOGUE.items())
+    trajectories = "\n".join(f"  {name:10} {text}" for name, text in PRESETS.items())
+    parser = subparsers.add_parser(
+        "simulate",
+        help="play simulated drives onto a bus or into a log file",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="The core's simulator plays each profile's drive along its trajectory and emits the "
+        "frames of the profile's layout (and SYNC) at the profile's step: in real time on a bus, or as "
+        "fast as possible into a log file whose format follows its suffix (.log candump, .asc, .blf).",
+        epilog=f"fault specs, [DRIVE=]KIND[:SEVERITY][@START[-END]] (no DRIVE: every drive):\n{catalogue}\n\n"
+        f"trajectories:\n{trajectories}",
+    )
+    parser.add_argument("profiles", nargs="+", metavar="PROFILE", help="profile file or folder")
+    parser.add_argument("--fault", action="append", default=[], metavar="SPEC", help="inject a fault (repeatable)")
+    parser.add_argument("--duration", type=float, required=True, metavar="S", help="seconds to simulate")
+    parser.add_argument("--seed", type=int, metavar="N", help="seed the sensor noise: the same seed, the same frames")
+    parser.add_argument("--trajectory", choices=sorted(PRESETS), help="override every profile's trajectory")
+    target = parser.add_mutually_exclusive_group(required=True)
+    target.add_argument("--bus", metavar="CHANNEL", help="send in real time on this CAN channel")
+    target.add_argument("--output", metavar="FILE", help="write a log file (.log, .asc, .blf)")
+    parser.add_argument("--interface", metavar="NAME", help="python-can interface for --bus (default socketcan)")
+    parser.set_defaults(run=_do_simulate)
+
+
+def parse_faults(specs: list[str], names: list[str]) -> dict[str, list]:
+    """Drive name -> its faults; raises FaultSpecError naming the spec."""
+    faults: dict[str, list] = {name: [] for name in names}
+    for spec in specs:
+        drive, sep, rest = spec.partition("=")
+        if sep and drive not in faults:
+            raise FaultSpecError(f"fault {spec!r}: no drive {drive!r}; the drives are {', '.join(names)}")
+        fault = parse_fault(rest if sep else spec)
+        for name in [drive] if sep else names:
+            faults[name].append(fault)
+    return faults
+
+
+def _do_simulate(args: argparse.Namespace) -> int:
+    try:
+        profiles = load_profiles(args.profiles)
+        faults = parse_faults(args.fault, [p.name for p in profiles])
+        drives = [SimulatedDrive(p, tuple(faults[p.name]), args.trajectory) for p in profiles]
+        if args.output and not args.output.endswith(LOG_SUFFIXES):
+            raise ValueError(f"--output {args.output}: expected a file ending in {', '.join(LOG_SUFFIXES)}")
+        if args.duration <= 0:
+            raise ValueError(f"--duration must be positive, got {args.duration:g}")
+        settings = resolve_settings(args.bus, args.interface, None) if args.bus else None
+    except (ProfileError, FaultSpecError, BusConfigError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_CONFIG
+    try:
+        if settings is not None:
+            return _to_bus(drives, args, settings)
+        return _to_file(drives, args)
+    except (can.CanError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_FAILURE
+
+
+def _message(t, can_id, data, extended, channel):
+    return can.Message(timestamp=t, arbitration_id=can_id, data=data, is_extended_id=extended, channel=channel)
+
+
+def _to_file(drives, args) -> int:
+    count = 0
+    with can.Logger(args.output) as writer:
+        for t, can_id, data, extended in frames(drives, args.duration, args.seed):
+            writer.on_message_received(_message(t, can_id, data, extended, DEFAULT_CHANNEL))
+            count += 1
+    print(f"wrote {count} frames, {args.duration:g} s of {len(drives)} drives, to {args.output}")
+    return EXIT_OK
+
+
+def _to_bus(drives, args, settings) -> int:
+    bus = open_bus(settings, [])
+    start = time.time() + 0.5  # time for the first chunk
+    stop = threading.Event()
+    try:
+        count = play(frames(drives, args.duration, args.seed, t0=start), bus, stop)
+    except KeyboardInterrupt:
+        stop.set()
+        count = 0
+    finally:
+        bus.shutdown()
+    print(f"sent {count} frames of {len(drives)} drives on {settings.describe()}")
+    return EXIT_OK
+
+
+def play(source, bus, stop: threading.Event, ahead: int = 4) -> int:
+    """Send timestamped frames at their times; a thread simulates ahead so sending keeps time."""
+    chunks: queue.Queue = queue.Queue(maxsize=ahead)
+
+    def produce():
+        chunk = []
+        for frame in source:
+            chunk.append(frame)
+            if len(chunk) >= 500 or stop.is_set():
+                chunks.put(chunk)
+                chunk = []
+                if stop.is_set():
+                    break
+        chunks.put(chunk)
+        chunks.put(None)
+
+    producer = threading.Thread(target=produce, name="simulate", daemon=True)
+    producer.start()
+    count = 0
+    while (chunk := chunks.get()) is not None and not stop.is_set():
+        for t, can_id, data, extended in chunk:
+            delay = t - time.time()
+            if delay > 0 and stop.wait(delay):
+                break
+            bus.send(_message(t, can_id, data, extended, None))
+            count += 1
+    stop.set()
+    return count
