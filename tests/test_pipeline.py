@@ -107,9 +107,14 @@ def test_never_heard_drives_get_the_startup_grace(pipeline):
 
 
 def test_limit_exceeded_raises_its_own_fault(pipeline):
-    # x-axis current limit 12 A
+    # x-axis current limit 12 A, current accuracy 1 %: 15 A / (12 A * 1.01) = 1.2376
     events = play(pipeline, 20, speed=100.0, planned=100.0, current=15.0)
-    assert [(e.kind, round(e.value, 3)) for _, e in events] == [(FaultKind.LIMIT_EXCEEDED, 1.25)]
+    assert [(e.kind, round(e.value, 4)) for _, e in events] == [(FaultKind.LIMIT_EXCEEDED, 1.2376)]
+
+
+def test_a_reading_at_the_limit_within_its_accuracy_is_no_fault(pipeline):
+    # 12.1 A is above the 12 A limit by less than the channel's 1 %
+    assert play(pipeline, 40, speed=100.0, planned=100.0, current=12.1) == []
 
 
 def test_interrupt_breaks_continuity(pipeline):

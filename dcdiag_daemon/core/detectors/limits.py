@@ -10,13 +10,19 @@ from ..sample import Sample
 
 
 class LimitDetector:
-    """Fails a step where |I|, |U| or |omega| exceeds its limit; the value is the largest |x|/limit."""
+    """Fails a step where |I|, |U| or |omega| exceeds its limit; the value is the largest |x|/limit.
+
+    A reading counts as beyond the limit only when it is beyond it by more
+    than its channel's accuracy h (eq. 8): a drive working at its current
+    limit reads up to (1 + h) times it, and that is no fault.
+    """
 
     kind = FaultKind.LIMIT_EXCEEDED
 
     def __init__(self, profile: DriveProfile):
-        lim = profile.limits
-        self._inverse = (1.0 / lim.current, 1.0 / lim.voltage, 1.0 / lim.speed)
+        lim, h = profile.limits, profile.accuracy
+        self._inverse = (1.0 / (lim.current * (1.0 + h.current)), 1.0 / lim.voltage,
+                         1.0 / (lim.speed * (1.0 + h.speed)))
 
     def judge(self, sample: Sample) -> Judgement:
         i, u, w = self._inverse

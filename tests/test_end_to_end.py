@@ -1,0 +1,112 @@
+"""End to end on python-can's virtual bus, in process: simulated drives -> daemon -> alarm frames.
+
+The alarm frames are decoded with cantools from the shipped DBC.
+"""
+
+import itertools
+import threading
+import time
+
+import can
+import cantools
+import pytest
+
+from dcdiag_daemon.bus import filters_for
+from dcdiag_daemon.core.decision import FaultKind, Transition
+from dcdiag_daemon.core.faults import parse_fault
+from dcdiag_daemon.daemon import Daemon, DaemonOptions, Hooks
+from dcdiag_daemon.pipeline import Pipeline
+from dcdiag_daemon.profiles import load_profiles
+from dcdiag_daemon.simulation import FrameSource, SimulatedDrive
+
+from .conftest import DRIVES
+
+DB = cantools.database.load_file(str(DRIVES / "dcdiag.dbc"))
+_channels = itertools.count()
+
+
+def judge(profiles, drives, steps, seed=7):
+    """Play ``steps`` simulated steps onto a virtual bus judged by a daemon; returns (events, alarms, daemon)."""
+    channel = f"e2e-{next(_channels)}"
+    events = []
+    pipeline = Pipeline(profiles, time.time())
+    daemon = Daemon(lambda ids: can.Bus(channel, interface="virtual", can_filters=filters_for(ids)),
+                    pipeline, channel, None, DaemonOptions(node_id=0x7E),
+                    Hooks(on_fault=lambda drive, event, now: events.append((drive.profile.name, event))))
+    capture = can.Bus(channel, interface="virtual")
+    sender = can.Bus(channel, interface="virtual", preserve_timestamps=True)
+    thread = threading.Thread(target=daemon.run)
+    thread.start()
+    try:
+        while daemon.bus is None:
+            time.sleep(0.01)
+        # the frames' own clock runs ahead of the wall clock: the simulator is faster than real time
+        source = FrameSource(drives, seed, t0=time.time() + 0.2, horizon=steps * drives[0].profile.step)
+        sent = 0
+        while source.steps_done < steps:
+            for t, can_id, data, extended in source.chunk(min(2000, steps - source.steps_done)):
+                sender.send(can.Message(timestamp=t, arbitration_id=can_id, data=data, is_extended_id=extended))
+                sent += 1
+        deadline = time.monotonic() + 120
+        while daemon.pipeline.counts.received < sent and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert daemon.pipeline.counts.received == sent
+        time.sleep(0.05)
+    finally:
+        daemon.stop_requested.set()
+        thread.join()
+        alarms = []
+        while (msg := capture.recv(0)) is not None:
+            if msg.arbitration_id == 0x0FE:
+                alarms.append(DB.decode_message(msg.arbitration_id, msg.data))
+        capture.shutdown()
+        sender.shutdown()
+    return events, alarms, daemon, source
+
+
+def test_a_healthy_drive_raises_no_alarm_over_100000_steps():
+    profiles = load_profiles([DRIVES / "x-axis.yaml"])
+    events, alarms, daemon, _ = judge(profiles, [SimulatedDrive(profiles[0])], 100_000)
+    diagnosis = daemon.pipeline.drives[0].diagnosis
+    # the cnc cycle dwells at rest 0.7 s of every 3 s: about 77 % of the steps are judged
+    assert 70_000 < diagnosis.steps_judged < 80_000
+    assert diagnosis.minimum > profiles[0].gamma
+    assert events == [] and alarms == []
+    assert daemon.pipeline.counts.malformed == 0 and daemon.status.errors == 0
+
+
+FAULTS = [
+    # a jam the motor cannot overcome: 5 N*m > kM * I_max = 0.3 * 12 = 3.6 N*m
+    ("jam:5Nm@1s-2s", FaultKind.UNIDENTIFIABLE),
+    # the speed reading drops out while the drive is commanded to move
+    ("speed-sensor:dropout@1s-2s", FaultKind.UNIDENTIFIABLE),
+    # the torque collapses: the drive stops following its command
+    ("demagnetisation:x0.1@1s-2s", FaultKind.UNIDENTIFIABLE),
+]
+
+
+@pytest.mark.parametrize("spec, kind", FAULTS)
+def test_each_visible_fault_raises_its_alarm_within_bounded_steps_and_clears(spec, kind):
+    profiles = load_profiles([DRIVES / "x-axis.yaml"])
+    fault = parse_fault(spec)
+    events, alarms, daemon, source = judge(profiles, [SimulatedDrive(profiles[0], (fault,))], 3500)
+    start = source.t0 + fault.start
+    raised = [e for _, e in events if e.kind is kind and e.transition is Transition.RAISE]
+    assert raised, f"{spec}: no {kind.label} raised; events {events}"
+    # the x-axis cnc cycle is at cruise at 1 s; raise_count 10 steps, plus the drive's own reaction
+    assert 0.0 <= raised[0].time - start <= 0.05
+    cleared = [e for _, e in events if e.kind is kind and e.transition is Transition.CLEAR]
+    # cleared once the drive follows again: after the fault ends, or (a weakened motor) when the
+    # cycle asks only what it can still do
+    assert cleared and cleared[-1].time > raised[0].time
+    decoded = [(a["DriveId"], str(a["Fault"])) for a in alarms]
+    assert (1, kind.label) in decoded and (1, "cleared") in decoded
+    assert daemon.pipeline.drives[0].diagnosis.active == []
+
+
+def test_three_axes_judged_together_only_the_faulty_one_alarms():
+    profiles = load_profiles([DRIVES])
+    drives = [SimulatedDrive(p, (parse_fault("jam:30Nm@1s"),) if p.name == "y-axis" else ()) for p in profiles]
+    events, alarms, daemon, _ = judge(profiles, drives, 2000)
+    assert {name for name, _ in events} == {"y-axis"}
+    assert {a["DriveId"] for a in alarms} == {2}
