@@ -50,6 +50,7 @@ class DriveStatus:
     spark: tuple[float, ...]
     last_fault: str
     last_fault_time: float | None
+    minimum: float = math.nan  # the least eq. 19 value judged since the start
 
     @property
     def margin(self) -> float:
@@ -176,6 +177,7 @@ def _drive_status(drive: Drive, history: _DriveHistory) -> DriveStatus:
         steps_judged=d.steps_judged, steps_per_s=history.rate, active=active,
         not_evaluated=dict(d.not_evaluated), malformed=dict(drive.malformed),
         spark=tuple(history.spark), last_fault=history.last_fault, last_fault_time=history.last_fault_time,
+        minimum=d.minimum if d.steps_judged else nan,
     )
 
 

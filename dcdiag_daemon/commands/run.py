@@ -11,13 +11,17 @@ import logging
 import os
 import signal
 import sys
+import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+import can
+
 from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL
-from ..bus import BusConfigError, link_is_up, open_bus, resolve_settings
-from ..codec import DEFAULT_NODE_ID
+from .. import demo
+from ..bus import BusConfigError, BusSettings, link_is_up, open_bus, resolve_settings
+from ..codec import DEFAULT_NODE_ID, SHIPPED_DRIVES
 from ..core.decision import Transition
 from ..daemon import Daemon, DaemonOptions, Hooks
 from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
@@ -26,9 +30,10 @@ from ..notify import Notifier, WatchdogPacer
 from ..pipeline import Pipeline
 from ..profiles import ProfileError, load_profiles
 from ..reporting import LineReporter, under_journal
-from ..status import describe_event, summary_line
+from ..status import clock_text, describe_event, summary_line
 
 DEFAULT_PROFILES = "/etc/dcdiag"
+DEMO_DURATION = 15.0  # s the demo runs without a terminal and without --duration
 HISTORY_LINES = 10  # events read back from the history at start
 
 log = logging.getLogger(__name__)
@@ -67,6 +72,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where the fault history is kept (default: $STATE_DIRECTORY, else /var/lib/dcdiag-daemon)")
     daemon.add_argument("--no-tui", action="store_true",
                         help="plain lines with syslog priorities, as under journald")
+    daemon.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    daemon.add_argument("--demo", action="store_true",
+                        help="judge a simulated three-axis machine on python-can's virtual bus (one axis jams); "
+                        f"without a terminal and --duration it runs {DEMO_DURATION:g} s")
 
 
 def _open_history(directory: Path) -> FaultHistory | None:
@@ -93,18 +102,29 @@ def run_daemon(args: argparse.Namespace) -> int:
         notifier.status(f"configuration error: {message}")
         return EXIT_CONFIG
 
+    if args.demo:
+        paths = args.profiles or [str(SHIPPED_DRIVES)]
     try:
-        settings = resolve_settings(args.bus, args.interface, args.bitrate)
+        if args.demo:
+            settings = BusSettings("virtual", demo.CHANNEL, None)
+        else:
+            settings = resolve_settings(args.bus, args.interface, args.bitrate)
         profiles = load_profiles(paths)
+        machine = _demo_machine(profiles) if args.demo else None
         start = time.time()
         pipeline = Pipeline(profiles, start)
-    except (BusConfigError, ProfileError) as err:
+    except (BusConfigError, ProfileError, ValueError) as err:
         return config_error(str(err))
 
-    history = _open_history(Path(args.state_dir) if args.state_dir else state_directory())
+    history = None
+    if args.state_dir or not args.demo:  # the demo keeps no history unless asked
+        history = _open_history(Path(args.state_dir) if args.state_dir else state_directory())
     pacer = WatchdogPacer.from_environment(notifier)
 
+    faults_seen = []
+
     def record(drive, event, now):
+        faults_seen.append((drive.profile.name, event, now))
         if history is None:
             return
         history.append(HistoryRecord(
@@ -144,13 +164,57 @@ def run_daemon(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_stop)
     signal.signal(signal.SIGINT, on_stop)
     signal.signal(signal.SIGHUP, lambda signum, frame: daemon.reload_requested.set())
+    duration = args.duration
+    if args.demo and duration is None and not sys.stdout.isatty():
+        duration = DEMO_DURATION
+    if duration is not None:
+        timer = threading.Timer(duration, daemon.stop_requested.set)
+        timer.daemon = True
+        timer.start()
+    player_stop = threading.Event()
+    if machine is not None:
+        player_bus = can.Bus(demo.CHANNEL, interface="virtual", preserve_timestamps=True)
+        player = threading.Thread(target=machine.play, args=(player_bus, player_stop), name="demo", daemon=True)
+        player.start()
     try:
         daemon.run()
     except Exception:  # noqa: BLE001 - a runtime failure: systemd restarts us
         log.exception("dcdiag-daemon failed")
         return EXIT_FAILURE
     finally:
+        if machine is not None:
+            player_stop.set()
+            player.join()
+            player_bus.shutdown()
         if history is not None:
             history.close()
+    if machine is not None or duration is not None:
+        print("\n".join(closing_summary(daemon, faults_seen, machine)))
     return EXIT_OK
+
+
+def _demo_machine(profiles) -> demo.DemoMachine:
+    print(f"simulating the machine's {len(profiles)} axes ...", file=sys.stderr)
+    machine = demo.DemoMachine(profiles)
+    machine.prepare()
+    return machine
+
+
+def closing_summary(daemon: Daemon, faults_seen, machine: demo.DemoMachine | None) -> list[str]:
+    """What a run that ends by itself prints last: the drives, their faults, and the demo's jam."""
+    snapshot = daemon.snapshot(time.time())
+    lines = [f"summary: {summary_line(snapshot)}"]
+    for d in snapshot.drives:
+        lines.append(f"  {d.name} (node {d.node_id}): {d.steps_judged} steps judged, "
+                     f"least eq. 19 value {d.minimum:.4g} (gamma {d.gamma:g}), state {d.state}")
+    for name, event, now in faults_seen:
+        lines.append(f"  {clock_text(now)} {event.transition.value} {name} {event.kind.label}")
+    if machine is not None and machine.fault is not None:
+        name, jam = machine.fault
+        for started, ended in machine.fault_times():
+            caught = [now for n, e, now in faults_seen if n == name and e.transition is Transition.RAISE
+                      and started <= now <= ended + 0.5]
+            verdict = f"caught {caught[0] - started:.3f} s later" if caught else "not caught"
+            lines.append(f"  demo: {name} jammed ({jam.severity:g} N*m) at {clock_text(started)}: {verdict}")
+    return lines
 
