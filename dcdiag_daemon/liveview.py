@@ -3,9 +3,11 @@
 ``render(snapshot)`` is pure (after Rich's ``top_lite_simulator`` example): it
 reads a :class:`~dcdiag_daemon.status.Snapshot` and nothing else, no clock, no
 bus, no terminal.  What it returns lays itself out for the width it is given
-when printed: at 120 columns every figure; narrower, the columns of least
-diagnostic value go first (position, gamma, det A~, ...), so a drive's name,
-state, eq. 19 value, margin, sparkline and last fault stay to 80 columns.
+when printed: the columns of least diagnostic value go first where the width
+is short (position, gamma, det A~, steps/s, node id, omega*, omega, current),
+so at 120 columns and drive names up to 8 characters all but the position
+show (the criterion does not use it; 127 columns show it too), and at 80 a
+drive's name, node id, state, eq. 19 value, margin, sparkline and last fault.
 
 :class:`LiveView` keeps that on screen with :class:`rich.live.Live`, with no
 refresh thread: it draws in the caller (the daemon's main loop, outside the
