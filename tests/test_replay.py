@@ -1,0 +1,97 @@
+"""simulate -> replay round trips through every log format python-can writes."""
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+
+import cantools
+import pytest
+
+from .conftest import DRIVES
+
+X_AXIS = str(DRIVES / "x-axis.yaml")
+DB = cantools.database.load_file(str(DRIVES / "dcdiag.dbc"))
+
+
+def cli(*args):
+    out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", *args], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("logs")
+    made = {}
+    for suffix in (".log", ".asc", ".blf"):
+        healthy, jammed = folder / f"healthy{suffix}", folder / f"jammed{suffix}"
+        cli("simulate", X_AXIS, "--duration", "3", "--seed", "5", "--output", str(healthy))
+        cli("simulate", X_AXIS, "--duration", "3", "--seed", "5", "--fault", "jam:5Nm@1s-2s", "--output", str(jammed))
+        made[suffix] = healthy, jammed
+    return made
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+def test_healthy_run_replays_without_a_fault(logs, suffix, tmp_path):
+    report = tmp_path / "r.json"
+    out = cli("replay", str(logs[suffix][0]), "--profiles", X_AXIS, "--report", str(report))
+    data = json.loads(report.read_text())
+    (drive,) = data["drives"]
+    assert drive["faults"] == [] and "no fault" in out
+    assert data["frames"]["received"] == 3 * 3000  # SYNC, TPDO1, TPDO2 per 1 ms step
+    assert drive["steps_evaluated"] + sum(drive["steps_not_evaluated"].values()) == 3000
+    assert drive["minimum_eq19"] > drive["gamma"]
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+def test_jam_replays_as_the_right_fault_at_the_right_log_time(logs, suffix, tmp_path):
+    report, alarms = tmp_path / "r.json", tmp_path / f"alarms{suffix}"
+    cli("replay", str(logs[suffix][1]), "--profiles", X_AXIS, "--report", str(report), "--output", str(alarms))
+    (drive,) = json.loads(report.read_text())["drives"]
+    kinds = [f["kind"] for f in drive["faults"]]
+    assert kinds == ["unidentifiable"]
+    fault = drive["faults"][0]
+    # jam from 1 s to 2 s of log time; raised within 50 steps, cleared after the jam ends
+    assert 1.0 <= fault["raised_offset"] <= 1.05
+    assert fault["cleared_offset"] > 2.0
+    assert fault["metric"] == "-inf"
+    assert drive["minimum_eq19"] == "-inf" and 1.0 <= drive["minimum_eq19_time"] <= 1.05
+
+
+def test_alarm_log_of_a_replay_decodes_with_cantools(logs, tmp_path):
+    alarms = tmp_path / "alarms.log"
+    cli("replay", str(logs[".log"][1]), "--profiles", X_AXIS, "--output", str(alarms))
+    frames = [line.split()[2] for line in alarms.read_text().splitlines()]
+    decoded = [DB.decode_message(int(f.split("#")[0], 16), bytes.fromhex(f.split("#")[1])) for f in frames]
+    assert [(d["DriveId"], str(d["Fault"])) for d in decoded] == [(1, "unidentifiable"), (1, "cleared")]
+
+
+CANDUMP_LINE = re.compile(r"^\(\d+\.\d{6}\) [a-z0-9]+ [0-9A-F]{3}#(?:[0-9A-F]{2}){0,8}(?: [RT])?$")
+
+
+def test_candump_log_follows_can_utils_format(logs):
+    lines = logs[".log"][0].read_text().splitlines()
+    assert len(lines) == 9000 and all(CANDUMP_LINE.match(line) for line in lines)
+
+
+@pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils not installed")
+def test_can_utils_parses_every_frame_of_the_log(logs):
+    # log2asc reads the log with the same parser as canplayer
+    out = subprocess.run(["log2asc", "-I", str(logs[".log"][0]), "vcan0"], capture_output=True, text=True, check=True)
+    assert out.stdout.count(" Rx ") == 9000
+
+
+def test_seed_makes_simulate_reproducible(tmp_path):
+    a, b = tmp_path / "a.log", tmp_path / "b.log"
+    for path in (a, b):
+        cli("simulate", X_AXIS, "--duration", "0.5", "--seed", "11", "--output", str(path))
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_bad_fault_spec_and_unknown_drive_are_errors(tmp_path):
+    for spec, message in (("jam:lots@1s", "jam"), ("q-axis=jam:2Nm@1s", "no drive 'q-axis'")):
+        out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "simulate", X_AXIS, "--duration", "1",
+                              "--fault", spec, "--output", str(tmp_path / "x.log")], capture_output=True, text=True)
+        assert out.returncode == 78 and message in out.stderr
