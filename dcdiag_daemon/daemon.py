@@ -22,7 +22,7 @@ from .alarms import AlarmSender
 from .bus import error_frame_kinds, filters_for, transmitter
 from .core.diagnosis import FaultEvent
 from .pipeline import Drive, Pipeline
-from .status import StatusTracker, summary_line
+from .status import EventLine, StatusTracker, summary_line
 
 log = logging.getLogger(__name__)
 
@@ -160,7 +160,7 @@ class Daemon:
                 self.hooks.on_snapshot(self.snapshot(now))
             if now >= self._next_summary:
                 self._next_summary = now + self.options.summary_interval
-                self.hooks.on_line(self.status.add_event(now, 6, summary_line(self.snapshot(now))))
+                self.hooks.on_line(EventLine(now, 6, summary_line(self.snapshot(now))))
         except Exception as err:  # noqa: BLE001
             self._caught("periodic work", err, "")
         self.hooks.on_tick(now, self.healthy)

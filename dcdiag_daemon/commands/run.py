@@ -17,6 +17,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import can
+from rich.console import Console
 
 from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL
 from .. import demo
@@ -26,6 +27,8 @@ from ..core.decision import Transition
 from ..daemon import Daemon, DaemonOptions, Hooks
 from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
 from ..history import FaultHistory, HistoryRecord, state_directory, utc_timestamp
+from ..liveview import LiveView
+from ..monitor import StatusServer, StatusSocketError, default_socket_path
 from ..notify import Notifier, WatchdogPacer
 from ..pipeline import Pipeline
 from ..profiles import ProfileError, load_profiles
@@ -70,6 +73,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"repeat an active fault's alarm every S seconds (default {DEFAULT_REPEAT_INTERVAL:g})")
     daemon.add_argument("--state-dir", metavar="DIR",
                         help="where the fault history is kept (default: $STATE_DIRECTORY, else /var/lib/dcdiag-daemon)")
+    daemon.add_argument("--status-socket", metavar="PATH",
+                        help="where `dcdiag-daemon monitor` connects (default: $RUNTIME_DIRECTORY/status.sock, "
+                        "else /run/dcdiag-daemon/status.sock)")
     daemon.add_argument("--no-tui", action="store_true",
                         help="plain lines with syslog priorities, as under journald")
     daemon.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
@@ -89,6 +95,25 @@ def _open_history(directory: Path) -> FaultHistory | None:
         print(f"warning: no fault history: cannot write {directory}; give --state-dir DIR", file=sys.stderr)
         return None
     return FaultHistory(directory)
+
+
+def _open_status_server(args: argparse.Namespace, plain: bool) -> StatusServer | None:
+    """The status socket for `monitor`, or None where it cannot be served.
+
+    Asked for (--status-socket, or $RUNTIME_DIRECTORY under the unit) and failing: a
+    warning. By hand without /run/dcdiag-daemon, or the demo: quietly none.
+    """
+    path = Path(args.status_socket) if args.status_socket else default_socket_path()
+    if not args.status_socket and (args.demo or (not os.environ.get("RUNTIME_DIRECTORY")
+                                                 and not path.parent.is_dir())):
+        return None
+    try:
+        return StatusServer(path)
+    except StatusSocketError as err:
+        prefix = "<4>" if plain else ""
+        print(f"{prefix}warning: no status socket for `dcdiag-daemon monitor`: {err}; give --status-socket PATH",
+              file=sys.stderr)
+        return None
 
 
 def run_daemon(args: argparse.Namespace) -> int:
@@ -119,6 +144,9 @@ def run_daemon(args: argparse.Namespace) -> int:
     history = None
     if args.state_dir or not args.demo:  # the demo keeps no history unless asked
         history = _open_history(Path(args.state_dir) if args.state_dir else state_directory())
+    status_server = _open_status_server(args, plain)
+    # With a live view on the terminal the event lines are inside it, not scrolled on stderr.
+    live = None if plain else LiveView(Console(stderr=True))
     pacer = WatchdogPacer.from_environment(notifier)
 
     faults_seen = []
@@ -140,10 +168,17 @@ def run_daemon(args: argparse.Namespace) -> int:
         finally:
             notifier.ready()
 
+    def on_snapshot(snap):
+        notifier.status(summary_line(snap))
+        if status_server is not None:
+            status_server.publish(snap)
+        if live is not None:
+            live.update(snap)
+
     hooks = Hooks(
-        on_line=reporter.line,
+        on_line=reporter.line if live is None else (lambda line: None),
         on_fault=record,
-        on_snapshot=lambda snap: notifier.status(summary_line(snap)),
+        on_snapshot=on_snapshot,
         on_ready=lambda: notifier.ready(f"judging {len(profiles)} drives on {settings.describe()}"),
         on_tick=lambda now, healthy: pacer.maybe_ping(time.monotonic(), healthy),
         reload=reload,
@@ -176,12 +211,18 @@ def run_daemon(args: argparse.Namespace) -> int:
         player_bus = can.Bus(demo.CHANNEL, interface="virtual", preserve_timestamps=True)
         player = threading.Thread(target=machine.play, args=(player_bus, player_stop), name="demo", daemon=True)
         player.start()
+    if live is not None:
+        live.start()
     try:
         daemon.run()
     except Exception:  # noqa: BLE001 - a runtime failure: systemd restarts us
         log.exception("dcdiag-daemon failed")
         return EXIT_FAILURE
     finally:
+        if live is not None:
+            live.stop()
+        if status_server is not None:
+            status_server.close()
         if machine is not None:
             player_stop.set()
             player.join()
