@@ -1,0 +1,336 @@
+"""``dcdiag-daemon calibrate PROFILE``: choose gamma by simulation and tabulate what eq. 19 detects.
+
+Serviceable drives (parameters within tolerance) and faulty ones (the
+catalogue's faults at graded severities) are simulated along the profile's
+trajectory and judged as the live daemon judges; gamma is placed between the
+two (``core.calibration``).  ``--write`` puts gamma into the profile, editing
+its ``gamma:`` line in place so that the file keeps its comments and layout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+import textwrap
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from ..core.calibration import (
+    DEFAULT_DURATION,
+    DEFAULT_MARGIN,
+    DEFAULT_RUNS,
+    GAMMA_DIGITS,
+    Calibration,
+    CalibrationError,
+    Tolerances,
+    calibrate,
+)
+from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
+from ..profiles import ProfileError, load_profile
+
+COMMENT_MARKERS = ("# Provisional", "# Chosen by `dcdiag-daemon calibrate`")
+"""A comment block right above ``gamma:`` that starts so is ours to replace on ``--write``."""
+COMMENT_WIDTH = 96
+
+
+def add_subparser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "calibrate",
+        help="choose gamma by simulating serviceable and faulty drives",
+        description="Simulate serviceable drives (parameters within tolerance bands) and faulty ones (the fault "
+        "catalogue at graded severities, each from a random time) along the profile's trajectory, judge every "
+        "run as the daemon judges it (eq. 19, debounce), place gamma between the two and print the detection "
+        "table at that gamma.",
+    )
+    parser.add_argument("profile", metavar="PROFILE", help="drive profile (.yaml)")
+    parser.add_argument("--runs", type=int, default=DEFAULT_RUNS, metavar="N",
+                        help=f"runs in all, half serviceable, half spread over the fault cases (default {DEFAULT_RUNS})")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of every draw (default 0)")
+    parser.add_argument("--duration", type=float, default=DEFAULT_DURATION, metavar="SECONDS",
+                        help=f"length of each run (default {DEFAULT_DURATION:g} s)")
+    parser.add_argument("--margin", type=float, default=DEFAULT_MARGIN, metavar="M",
+                        help="gamma lies this share of it below the least c_run of the serviceable runs "
+                        f"(default {DEFAULT_MARGIN:g})")
+    parser.add_argument("--false-alarm-rate", type=float, metavar="R",
+                        help="instead: let this share of the serviceable runs raise (0 <= R < 1)")
+    parser.add_argument("--workers", type=int, metavar="N", help="processes (default: the CPUs)")
+    parser.add_argument("--write", action="store_true", help="write gamma into the profile, with a comment")
+    parser.add_argument("--report", metavar="FILE.json", help="write the whole calibration as JSON")
+    parser.add_argument("--plot", metavar="FILE.png", help="plot the two c_run distributions (needs matplotlib)")
+    parser.add_argument("--markdown", action="store_true", help="print the detection table as Markdown")
+    parser.set_defaults(run=_do_calibrate)
+
+
+# ---------------------------------------------------------------------------
+# Text
+
+
+def _seconds(value: float) -> str:
+    if math.isnan(value):
+        return "-"
+    return f"{value * 1e3:.0f} ms" if value < 1.0 else f"{value:.2f} s"
+
+
+def _c(value: float) -> str:
+    if value == -math.inf:
+        return "-inf"
+    if value == math.inf:
+        return "inf"
+    return f"{value:.3g}"
+
+
+def header_lines(cal: Calibration) -> list[str]:
+    hours = cal.healthy_runs * cal.duration / 3600.0
+    return [
+        f"{cal.profile} ({cal.source}): gamma = {cal.gamma:g} (was {cal.previous_gamma:g})",
+        f"  chosen as {cal.how_chosen()}",
+        f"  gamma is the eq. 19 value at w*/w^ = {cal.gamma_ratio:.3f}; serviceable runs reach "
+        f"{cal.bound_ratio:.3f} (c_run {cal.bound:.4g})",
+        f"  false alarms at gamma: {cal.false_alarms} of {cal.healthy_runs} serviceable runs "
+        f"({hours:.3g} h of operation)",
+    ]
+
+
+def table_rows(cal: Calibration) -> list[list[str]]:
+    rows = []
+    for r in cal.rows:
+        cells = [r.name, str(r.runs), f"{r.detected}", f"{100 * r.rate:.0f} %", _seconds(r.median_time),
+                 _seconds(r.worst_time), _c(r.c_median)]
+        if r.raised_before_onset:
+            cells[2] += f" ({r.raised_before_onset} early)"
+        rows.append(cells)
+    return rows
+
+
+TABLE_HEADER = ["fault", "runs", "detected", "rate", "median time", "worst time", "median c_run"]
+
+
+def text_table(cal: Calibration) -> list[str]:
+    rows = [TABLE_HEADER] + table_rows(cal)
+    widths = [max(len(r[i]) for r in rows) for i in range(len(TABLE_HEADER))]
+    lines = []
+    for n, r in enumerate(rows):
+        cells = [r[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(r[1:], widths[1:])]
+        lines.append("  " + "  ".join(cells).rstrip())
+        if n == 0:
+            lines.append("  " + "  ".join("-" * w for w in widths))
+    return lines
+
+
+def markdown_table(cal: Calibration) -> list[str]:
+    lines = ["| " + " | ".join(TABLE_HEADER) + " |", "|" + "---|" * len(TABLE_HEADER)]
+    lines += ["| " + " | ".join(r) + " |" for r in table_rows(cal)]
+    return lines
+
+
+def footer_line(cal: Calibration) -> str:
+    runs = cal.healthy_runs + cal.runs_per_case * len(cal.rows)
+    steps = runs * int(round(cal.duration / cal.criterion.step))
+    return (f"  {runs} runs x {cal.duration:g} s ({steps:.3g} steps) in {cal.seconds:.1f} s "
+            f"on {cal.workers} worker{'s' if cal.workers != 1 else ''}")
+
+
+# ---------------------------------------------------------------------------
+# --write
+
+
+def gamma_comment(cal: Calibration) -> list[str]:
+    text = (f"Chosen by `dcdiag-daemon calibrate`: {cal.how_chosen()}; the eq. 19 value at "
+            f"w*/w^ = {cal.gamma_ratio:.3f}. See docs/detection.md.")
+    return ["# " + line for line in textwrap.wrap(text, COMMENT_WIDTH - 2)]
+
+
+def rewrite_gamma(text: str, gamma: float, comment: list[str]) -> str:
+    """``text`` with the value of criterion.gamma replaced and ``comment`` above it.
+
+    The ``gamma:`` line of the block-style ``criterion:`` mapping is edited in
+    place (its inline comment kept); a comment block right above it that
+    starts with one of COMMENT_MARKERS is replaced, any other is kept and the
+    new comment goes below it.  Everything else stays byte for byte.
+    """
+    lines = text.splitlines(keepends=True)
+    start = next((i for i, line in enumerate(lines) if re.match(r"^criterion:[ \t]*(#.*)?$", line.rstrip("\r\n"))),
+                 None)
+    if start is None:
+        raise ValueError("no block-style 'criterion:' line at the top level to edit")
+    gamma_at = None
+    for i in range(start + 1, len(lines)):
+        bare = lines[i].rstrip("\r\n")
+        if bare and not bare[0].isspace() and not bare.startswith("#"):
+            break  # the next top-level key
+        if re.match(r"^[ \t]+gamma:", bare):
+            gamma_at = i
+            break
+    if gamma_at is None:
+        raise ValueError("no 'gamma:' line in the criterion block to edit")
+    line = lines[gamma_at]
+    ending = line[len(line.rstrip("\r\n")):]
+    match = re.match(r"^(?P<head>[ \t]+gamma:[ \t]*)(?P<value>[^#]*?)(?P<tail>[ \t]+#.*)?$", line.rstrip("\r\n"))
+    if match is None or not match.group("value"):
+        raise ValueError(f"cannot read the gamma line {line.strip()!r}")
+    indent = re.match(r"^[ \t]+", line).group(0)
+    new_line = f"{match.group('head')}{gamma:.{GAMMA_DIGITS}g}"
+    tail = match.group("tail")
+    if tail:  # the inline comment stays in its column where the new value leaves room
+        column = len(line.rstrip("\r\n")) - len(tail.lstrip())
+        new_line += " " * max(1, column - len(new_line)) + tail.lstrip()
+    new_line += ending
+    first = gamma_at
+    while first - 1 > start and lines[first - 1].strip().startswith("#") \
+            and lines[first - 1].startswith(indent):
+        first -= 1
+    block = [ln.strip() for ln in lines[first:gamma_at]]
+    if not (block and block[0].startswith(COMMENT_MARKERS)):
+        first = gamma_at  # not ours: keep it
+    new_comment = [f"{indent}{c}{ending or chr(10)}" for c in comment]
+    return "".join(lines[:first] + new_comment + [new_line] + lines[gamma_at + 1:])
+
+
+def write_gamma(path: str | Path, cal: Calibration) -> None:
+    """Write gamma into the profile file and check that it reads back with only gamma changed."""
+    path = Path(path)
+    before = path.read_text(encoding="utf-8")
+    old = load_profile(path)
+    after = rewrite_gamma(before, cal.gamma, gamma_comment(cal))
+    path.write_text(after, encoding="utf-8")
+    try:
+        new = load_profile(path)
+        if new != replace(old, gamma=cal.gamma):
+            raise ValueError("the profile read back differs in more than gamma")
+    except (ProfileError, ValueError) as err:
+        path.write_text(before, encoding="utf-8")
+        raise ValueError(f"{path}: writing gamma failed, file left as it was: {err}") from None
+
+
+# ---------------------------------------------------------------------------
+# --plot
+
+
+def plot(path: str, cal: Calibration) -> None:
+    """Histograms of the serviceable and the faulty c_run on a symlog scale, stalled (-inf) apart, gamma marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    healthy, faulty = cal.healthy_c, cal.faulty_c
+    finite = np.concatenate((healthy[np.isfinite(healthy)], faulty[np.isfinite(faulty)], [cal.gamma, cal.bound]))
+    linthresh = 1e-2
+    def forward(x):
+        return np.sign(x) * np.log10(1.0 + np.abs(x) / linthresh)
+    def inverse(y):
+        return np.sign(y) * linthresh * (10.0 ** np.abs(y) - 1.0)
+    low, high = forward(finite.min()), forward(finite.max())
+    span = max(high - low, 1e-6)
+    edges = inverse(np.linspace(low - 0.02 * span, high + 0.02 * span, 81))
+    fig = plt.figure(figsize=(9, 7))
+    grid = fig.add_gridspec(2, 2, width_ratios=[1, 8], height_ratios=[3, 2])
+    ax_inf = fig.add_subplot(grid[0, 0])
+    ax = fig.add_subplot(grid[0, 1], sharey=ax_inf)
+    zoom = fig.add_subplot(grid[1, :])
+    kinds = (("serviceable runs", healthy, "tab:green"), ("faulty runs (all cases)", faulty, "tab:red"))
+    # the zoom: from below gamma to the top of the serviceable runs, linear
+    top = float(np.quantile(healthy[np.isfinite(healthy)], 0.999)) if np.isfinite(healthy).any() else cal.bound
+    gap = max(top - cal.gamma, 1e-9)
+    zoom_edges = np.linspace(cal.gamma - gap, top + 0.1 * gap, 121)
+    for i, (label, c, colour) in enumerate(kinds):
+        ax.hist(c[np.isfinite(c)], bins=edges, histtype="stepfilled", alpha=0.45, color=colour,
+                label=f"{label}: {c.size}")
+        zoom.hist(np.clip(c[np.isfinite(c) | np.isneginf(c)], zoom_edges[0], zoom_edges[-1]), bins=zoom_edges,
+                  histtype="stepfilled", alpha=0.45, color=colour)
+        ax_inf.bar([i], [int(np.isneginf(c).sum())], color=colour, alpha=0.6)
+    ax.set_xscale("symlog", linthresh=linthresh)
+    ax.set_yscale("log")
+    for axis in (ax, zoom):
+        axis.axvline(cal.gamma, color="black", lw=1.2, label=f"gamma = {cal.gamma:g}")
+        axis.axvline(cal.bound, color="tab:green", lw=0.8, ls="--",
+                     label=f"least serviceable c_run = {cal.bound:.4g}")
+    ax.set_xlabel("c_run: the least gamma at which the run raises (eq. 19 value, symlog)")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title(f"{cal.profile}: {cal.healthy_runs} serviceable, {cal.runs_per_case} x {len(cal.rows)} faulty runs "
+                 f"of {cal.duration:g} s, seed {cal.seed}", fontsize=10)
+    ax_inf.set_xticks([0, 1], ["serv.", "faulty"], fontsize=8)
+    ax_inf.set_xlabel("-inf\n(stalled)")
+    ax_inf.set_ylabel("runs")
+    zoom.set_yscale("log")
+    zoom.set_xlabel("c_run near gamma (linear; the leftmost bin holds every faulty run below it)")
+    zoom.set_ylabel("runs")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------
+
+
+def tolerances_of(path: str | Path) -> Tolerances:
+    """The profile's optional ``calibration:`` bands, else the defaults."""
+    data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    section = data.get("calibration") if isinstance(data, dict) else None
+    return Tolerances() if section is None else Tolerances.from_mapping(section)
+
+
+def _do_calibrate(args: argparse.Namespace) -> int:
+    try:
+        profile = load_profile(args.profile)
+        tolerances = tolerances_of(args.profile)
+        if args.runs < 2:
+            raise ValueError(f"--runs must be at least 2, got {args.runs}")
+        if not args.duration > 0:
+            raise ValueError(f"--duration must be positive, got {args.duration:g}")
+        if args.false_alarm_rate is not None and not 0.0 <= args.false_alarm_rate < 1.0:
+            raise ValueError(f"--false-alarm-rate must be in [0, 1), got {args.false_alarm_rate:g}")
+        if not args.margin >= 0.0:
+            raise ValueError(f"--margin must be >= 0, got {args.margin:g}")
+        if args.workers is not None and args.workers < 1:
+            raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    except (ProfileError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_CONFIG
+    show = sys.stderr.isatty()
+    progress = Progress(TextColumn(f"calibrating {profile.name}"), BarColumn(),
+                        TextColumn("{task.percentage:>3.0f} %"), TimeElapsedColumn(), TimeRemainingColumn(),
+                        console=Console(stderr=True), transient=True, disable=not show, auto_refresh=False)
+    try:
+        with progress:
+            task = progress.add_task("calibrate", total=1.0)
+
+            def advance(done: int, total: int) -> None:
+                progress.update(task, completed=done, total=total, refresh=True)
+
+            cal = calibrate(profile, runs=args.runs, seed=args.seed, duration=args.duration, margin=args.margin,
+                            false_alarm_rate=args.false_alarm_rate, tolerances=tolerances, workers=args.workers,
+                            progress=advance if show else None)
+    except CalibrationError as err:
+        print(f"error: {profile.source}: {err}", file=sys.stderr)
+        return EXIT_FAILURE
+    out = header_lines(cal) + (markdown_table(cal) if args.markdown else text_table(cal)) + [footer_line(cal)]
+    print("\n".join(out))
+    status = EXIT_OK
+    try:
+        if args.report:
+            Path(args.report).write_text(json.dumps(cal.to_json(), indent=1) + "\n", encoding="utf-8")
+        if args.write:
+            write_gamma(args.profile, cal)
+            print(f"wrote gamma = {cal.gamma:g} into {args.profile}")
+        if args.plot:
+            try:
+                plot(args.plot, cal)
+            except ImportError:
+                print("error: --plot needs matplotlib: pip install 'dcdiag-daemon[plot]'", file=sys.stderr)
+                status = EXIT_FAILURE
+    except OSError as err:
+        print(f"error: cannot write {err.filename}: {err.strerror}", file=sys.stderr)
+        return EXIT_FAILURE
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_FAILURE
+    return status
