@@ -28,6 +28,10 @@ _channels = itertools.count()
 def judge(profiles, drives, steps, seed=7):
     """Play ``steps`` simulated steps onto a virtual bus judged by a daemon; returns (events, alarms, daemon)."""
     channel = f"e2e-{next(_channels)}"
+    # Simulated first, then sent faster than real time: the frames' own clock must never fall
+    # behind the wall clock, or the daemon would rightly see the drives go silent.
+    source = FrameSource(drives, seed, horizon=steps * drives[0].profile.step)
+    frames = source.chunk(steps)
     events = []
     pipeline = Pipeline(profiles, time.time())
     daemon = Daemon(lambda ids: can.Bus(channel, interface="virtual", can_filters=filters_for(ids)),
@@ -40,13 +44,11 @@ def judge(profiles, drives, steps, seed=7):
     try:
         while daemon.bus is None:
             time.sleep(0.01)
-        # the frames' own clock runs ahead of the wall clock: the simulator is faster than real time
-        source = FrameSource(drives, seed, t0=time.time() + 0.2, horizon=steps * drives[0].profile.step)
-        sent = 0
-        while source.steps_done < steps:
-            for t, can_id, data, extended in source.chunk(min(2000, steps - source.steps_done)):
-                sender.send(can.Message(timestamp=t, arbitration_id=can_id, data=data, is_extended_id=extended))
-                sent += 1
+        source.t0 = time.time() + 0.1
+        for t, can_id, data, extended in frames:
+            sender.send(can.Message(timestamp=source.t0 + t, arbitration_id=can_id, data=data,
+                                    is_extended_id=extended))
+        sent = len(frames)
         deadline = time.monotonic() + 120
         while daemon.pipeline.counts.received < sent and time.monotonic() < deadline:
             time.sleep(0.02)
@@ -108,5 +110,5 @@ def test_three_axes_judged_together_only_the_faulty_one_alarms():
     profiles = load_profiles([DRIVES])
     drives = [SimulatedDrive(p, (parse_fault("jam:30Nm@1s"),) if p.name == "y-axis" else ()) for p in profiles]
     events, alarms, daemon, _ = judge(profiles, drives, 2000)
-    assert {name for name, _ in events} == {"y-axis"}
+    assert {name for name, _ in events} == {"y-axis"}, events
     assert {a["DriveId"] for a in alarms} == {2}

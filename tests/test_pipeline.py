@@ -23,11 +23,12 @@ def frames(node, speed, planned, current=1.0, position=0.0, voltage=30.0):
 
 
 def play(pipeline, steps, node=1, t0=0.0, **kw):
+    """Steps at 1 ms; the angle advances with the speed reading, as consistent channels do."""
     events = []
     for k in range(steps):
         t = t0 + k * 1e-3
         events += pipeline.on_frame(0x080, b"", t)
-        for can_id, data in frames(node, **kw):
+        for can_id, data in frames(node, position=kw["speed"] * t, **kw):
             events += pipeline.on_frame(can_id, data, t + 1e-4)
     return events
 

@@ -2,7 +2,7 @@
 
 A detector is a class with a ``kind`` (the ``FaultKind`` it raises),
 ``judge(sample) -> Judgement`` and ``reset()`` (forget history after a gap).
-Adding a detector is adding a module here and naming it in ``DEFAULT_DETECTORS``.
+Adding a detector is adding a module here and naming it in ``default_detectors``.
 """
 
 from __future__ import annotations
@@ -24,7 +24,8 @@ class Detector(Protocol):
 
 def default_detectors(profile: DriveProfile) -> list[Detector]:
     """The detectors every drive gets, in the order their faults are reported."""
+    from .consistency import ConsistencyDetector
     from .identifiability import IdentifiabilityDetector
     from .limits import LimitDetector
 
-    return [IdentifiabilityDetector(profile), LimitDetector(profile)]
+    return [IdentifiabilityDetector(profile), ConsistencyDetector(profile), LimitDetector(profile)]
