@@ -3,6 +3,7 @@
 import re
 import subprocess
 import sys
+import time
 
 
 def test_demo_runs_non_interactively_and_reports_its_fault():
@@ -16,3 +17,24 @@ def test_demo_runs_non_interactively_and_reports_its_fault():
     assert caught and float(caught.group(1)) < 0.05
     assert "RAISE x-axis" not in out.stderr and "RAISE z-axis" not in out.stderr
     assert re.search(r"summary: bus dcdiag-demo \(virtual\) up; 3 drives; \d+ steps judged", out.stdout)
+
+
+def test_monitor_attaches_to_a_running_daemon_read_only(tmp_path):
+    sock = tmp_path / "status.sock"
+    daemon = subprocess.Popen([sys.executable, "-m", "dcdiag_daemon", "--demo", "--duration", "8",
+                               "--status-socket", str(sock)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while not sock.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        monitor = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "monitor", "--socket", str(sock)],
+                                 capture_output=True, text=True, timeout=60)
+    finally:
+        daemon.wait(timeout=60)
+    lines = monitor.stdout.splitlines()
+    assert len(lines) >= 3
+    assert all(line.startswith("bus dcdiag-demo (virtual) up; 3 drives") for line in lines[1:])
+    # the jam of the y-axis at 4.05 s shows in the monitor as it shows in the daemon
+    assert any("faults: y-axis:unidentifiable" in line for line in lines)
+    assert monitor.returncode == 1 and "closed the connection" in monitor.stderr
+    assert daemon.returncode == 0 and not sock.exists()
