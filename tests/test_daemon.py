@@ -5,7 +5,6 @@ import threading
 
 import can
 import cantools
-import pytest
 
 from dcdiag_daemon.daemon import Daemon, DaemonOptions, Hooks
 from dcdiag_daemon.pipeline import Pipeline

@@ -1,6 +1,5 @@
 """The daemon under systemd's protocols: notify socket, watchdog, reload, stop, history."""
 
-import json
 import os
 import signal
 import socket

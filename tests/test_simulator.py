@@ -12,32 +12,16 @@ import numpy as np
 import pytest
 
 from dcdiag_daemon.core.faults import parse_fault
-from dcdiag_daemon.core.profile import ChannelAccuracy, DriveProfile, Limits, MotorParameters
+from dcdiag_daemon.core.profile import DriveProfile, Limits, MotorParameters
 from dcdiag_daemon.core.simulator import ControllerGains, DriveSimulator, expm, zero_order_hold
 from dcdiag_daemon.core.trajectory import Trajectory, preset
 
-ISERMANN = DriveProfile(
-    name="isermann",
-    node_id=1,
-    motor=MotorParameters(R=1.52, L=6.82e-3, kE=0.33, kM=0.33, J=1.92e-3, kfr=0.36e-3),
-    nominal_speed=150.0,
-    nominal_voltage=60.0,
-    step=0.5e-3,
-    accuracy=ChannelAccuracy(0.01, 0.01, 0.01),
-    gamma=0.05,
-    omega_min=8.0,
-    limits=Limits(current=8.0, voltage=70.0, speed=200.0),
-)
-LARGE = DriveProfile(
-    name="large",
-    node_id=2,
+from .conftest import make_profile
+
+ISERMANN = make_profile(step=0.5e-3, name="isermann")  # Isermann's motor, as in conftest
+LARGE = make_profile(
     motor=MotorParameters(R=0.12, L=2.4e-3, kE=1.1, kM=1.1, J=0.06, kfr=0.015),
-    nominal_speed=200.0,
-    nominal_voltage=240.0,
-    step=1e-3,
-    accuracy=ChannelAccuracy(0.01, 0.01, 0.01),
-    gamma=0.05,
-    omega_min=8.0,
+    name="large", node_id=2, nominal_speed=200.0, nominal_voltage=240.0,
     limits=Limits(current=60.0, voltage=260.0, speed=240.0),
 )
 M = ISERMANN.motor

@@ -3,21 +3,11 @@
 import numpy as np
 import pytest
 
-from dcdiag_daemon.core.profile import ChannelAccuracy, DriveProfile, Limits, MotorParameters
 from dcdiag_daemon.core.trajectory import PRESETS, Trajectory, preset, preset_acceleration
 
-ISERMANN = DriveProfile(
-    name="isermann",
-    node_id=1,
-    motor=MotorParameters(R=1.52, L=6.82e-3, kE=0.33, kM=0.33, J=1.92e-3, kfr=0.36e-3),
-    nominal_speed=150.0,
-    nominal_voltage=60.0,
-    step=0.5e-3,
-    accuracy=ChannelAccuracy(0.01, 0.01, 0.01),
-    gamma=0.05,
-    omega_min=8.0,
-    limits=Limits(current=8.0, voltage=70.0, speed=200.0),
-)
+from .conftest import make_profile
+
+ISERMANN = make_profile(step=0.5e-3, name="isermann")  # Isermann's motor, as in conftest
 
 # 0 -> 10 rad/s at 100 rad/s^2 (0.1 s), cruise 1 s against 2 N*m, reverse to -10 (0.2 s), cruise 0.5 s
 RAMP_HOLD_REVERSE = Trajectory().ramp_to(10.0, 100.0).hold(1.0, load=2.0).ramp_to(-10.0, 100.0).hold(0.5, load=2.0)
