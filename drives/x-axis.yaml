@@ -17,9 +17,9 @@ accuracy:                 # relative accuracy h of each channel (eq. 8)
   speed: 0.01
   position: 0.005
 criterion:
-  # Provisional: the eq. 19 value at omega*/omega^ = 1.6; choose it by simulation
-  # with `dcdiag-daemon calibrate`.
-  gamma: 0.04
+  # Chosen by `dcdiag-daemon calibrate`: the least c_run of 500 serviceable runs (0.5032) less a
+  # 10 % margin; 10 s runs, seed 0; the eq. 19 value at w*/w^ = 1.112. See docs/detection.md.
+  gamma: 0.452
   omega_min: 8 rad/s      # below this the drive counts as at rest
 limits:
   current: 12 A

@@ -17,8 +17,9 @@ accuracy:
   speed: 0.01
   position: 0.005
 criterion:
-  # Provisional: the eq. 19 value at omega*/omega^ = 1.6; see `dcdiag-daemon calibrate`.
-  gamma: 0.05
+  # Chosen by `dcdiag-daemon calibrate`: the least c_run of 500 serviceable runs (0.5724) less a
+  # 10 % margin; 10 s runs, seed 0; the eq. 19 value at w*/w^ = 1.114. See docs/detection.md.
+  gamma: 0.515
   omega_min: 9 rad/s
 limits:
   current: 30 A

@@ -33,8 +33,11 @@ onset, or an alarm still active at it, is counted as the daemon would.
 Reproducibility: run i of the serviceable runs draws everything (its
 parameters and its noise) from ``SeedSequence(seed, spawn_key=(0, i))``,
 run j of fault case c from ``SeedSequence(seed, spawn_key=(1, c, j))``; the
-runs are simulated in batches of fixed composition (``CHUNK_RUNS``), so the
-result does not depend on the number of worker processes.
+runs are simulated in batches whose composition depends only on the run
+length (``batch_size``), so the result does not depend on the number of
+worker processes.  Memory stays bounded: a batch keeps only the measured
+speed of its runs, at most CHUNK_STEPS values, and asks the simulator for
+TIME_CHUNK steps at a time.
 """
 
 from __future__ import annotations
@@ -65,6 +68,8 @@ DEFAULT_MARGIN = 0.1
 MIN_RUNS_PER_CASE = 2
 CHUNK_RUNS = 250
 """Runs simulated in one batch (one worker task): wide enough for numpy, small enough for memory."""
+CHUNK_STEPS = 2_500_000
+"""At most this many run-steps in one batch (250 runs of 10 s at 1 ms): longer runs, narrower batches."""
 TIME_CHUNK = 1000
 """Telemetry steps asked of the simulator at once; only the speed is kept."""
 ONSET_WINDOW = (0.1, 0.5)
@@ -589,8 +594,8 @@ class Calibration:
 
     def how_chosen(self) -> str:
         if self.false_alarm_rate is None or self.bound == float(np.min(self.healthy_c)):
-            rule = (f"the least c_run of {self.healthy_runs} serviceable runs, {self.bound:.4g}, "
-                    f"less a margin of {self.margin:g} of it")
+            rule = (f"the least c_run of {self.healthy_runs} serviceable runs ({self.bound:.4g}) "
+                    f"less a {100 * self.margin:g} % margin")
         else:
             rule = (f"a false-alarm rate of {self.false_alarm_rate:g} over {self.healthy_runs} serviceable runs "
                     f"(bound {self.bound:.4g})")
@@ -638,9 +643,14 @@ def run_trajectory(profile: DriveProfile, duration: float) -> Trajectory:
     return cycle.repeat(max(1, math.ceil(duration / cycle.duration)))
 
 
+def batch_size(steps: int) -> int:
+    """Runs per batch: CHUNK_RUNS, fewer for long runs; it depends on nothing but ``steps``."""
+    return max(1, min(CHUNK_RUNS, CHUNK_STEPS // max(steps, 1)))
+
+
 def _batches(profile, trajectory, steps, runs: list[RunSpec], gamma) -> list[_Batch]:
-    return [_Batch(profile, trajectory, steps, tuple(runs[i:i + CHUNK_RUNS]), gamma, i)
-            for i in range(0, len(runs), CHUNK_RUNS)]
+    size = batch_size(steps)
+    return [_Batch(profile, trajectory, steps, tuple(runs[i:i + size]), gamma, i) for i in range(0, len(runs), size)]
 
 
 def healthy_specs(profile: DriveProfile, runs: int, seed: int, tolerances: Tolerances) -> list[RunSpec]:
@@ -705,7 +715,7 @@ def calibrate(
         raise ValueError(f"duration must be positive; got {duration}")
     steps = int(round(duration / profile.step))
     trajectory = run_trajectory(profile, duration)
-    workers = workers or os.cpu_count() or 1
+    workers = workers or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()) or 1
     total = (n_healthy + per_case * len(cases)) * steps
     done = 0
 
