@@ -96,6 +96,10 @@ def test_debounce_by_hand_with_a_clear_shorter_than_the_window():
     # still holds 2 failures at 3 (F F P P), so the debouncer raises again there
     raised, cleared = cal.debounce(np.array([1, 1, 0, 0, 0, 0], dtype=bool), DecisionSettings(4, 2, 1))
     assert raised.tolist() == [1, 3] and cleared.tolist() == [2, 4]
+    # window 5, 2 of 5, 2 passes clear: raise at 1, clear at 3, raise again at 4 on a pass (F F P P P
+    # in the window); the passes before that raise do not count, so the clear comes at 6, not 5
+    raised, cleared = cal.debounce(np.array([1, 1, 0, 0, 0, 0, 0], dtype=bool), DecisionSettings(5, 2, 2))
+    assert raised.tolist() == [1, 4] and cleared.tolist() == [3, 6]
 
 
 # ---------------------------------------------------------------------------
@@ -341,3 +345,12 @@ def test_the_command_writes_gamma_report_and_plot(tmp_path, capsys):
     changed = [line for line in path.read_text().splitlines() if line not in before.splitlines()]
     assert changed[-1] == f"  gamma: {gamma:g}" and all(line.startswith("  # ") for line in changed[:-1])
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_command_reads_tolerance_bands_from_the_profile(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text("name: a\ncalibration:\n  J: [0.5, 1.5]\n  warm_up: 60\n")
+    t = command.tolerances_of(path)
+    assert (t.J, t.warm_up, t.kfr) == ((0.5, 1.5), 60.0, (0.5, 2.0))
+    path.write_text("name: a\n")
+    assert command.tolerances_of(path) == Tolerances()
