@@ -53,13 +53,27 @@ class Target:
 
 @dataclass(frozen=True)
 class Route:
-    """What one frame id carries: its targets, and how to get their values from the bytes."""
+    """What one frame id carries: its targets, and how to get their values from the bytes.
+
+    A precompiled route's ``unpack`` is a struct's ``unpack_from``, giving
+    the raw fields in byte order, and ``scaling`` holds, per target, (its
+    field, scale, offset).  Otherwise ``unpack`` is cantools' decode, giving
+    the targets' values, and ``scaling`` is None.  ``checked`` is False where
+    no content of the right length can give a non-finite or out-of-range
+    value (integer signals whose whole raw range scales into their DBC
+    range): such a frame needs no check per value.
+    """
 
     message: str
     length: int
     targets: tuple[Target, ...]
     unpack: Callable[[bytes], Sequence[float]]
-    precompiled: bool
+    scaling: tuple[tuple[int, float, float], ...] | None
+    checked: bool
+
+    @property
+    def precompiled(self) -> bool:
+        return self.scaling is not None
 
 
 @lru_cache(maxsize=None)
@@ -86,8 +100,8 @@ def _byte_layout(signal) -> tuple[int, str, str] | None:
     return None
 
 
-def _compile(message, signals) -> tuple[Callable[[bytes], Sequence[float]], bool]:
-    """One struct for all ``signals`` when they allow it, else cantools' own decode."""
+def _compile(message, signals) -> tuple[Callable[[bytes], Sequence[float]], tuple | None, bool]:
+    """(unpack, scaling, checked) of a ``Route``: one struct for all ``signals`` when they allow it, else cantools."""
     layouts = [_byte_layout(s) for s in signals]
     orders = {layout[2] for layout in layouts if layout}
     if all(layouts) and len(orders) == 1:
@@ -101,25 +115,33 @@ def _compile(message, signals) -> tuple[Callable[[bytes], Sequence[float]], bool
             pos = offset + struct.calcsize(code)
         else:
             unpacker = struct.Struct(orders.pop() + "".join(fields))
-            scale = [0.0] * len(signals)
-            offs = [0.0] * len(signals)
-            for rank, i in enumerate(order):
-                scale[rank], offs[rank] = float(signals[i].scale), float(signals[i].offset)
-            inverse = [order.index(i) for i in range(len(signals))]
-            raw_unpack = unpacker.unpack_from
-
-            def unpack(data: bytes) -> list[float]:
-                raw = raw_unpack(data)
-                return [raw[r] * scale[r] + offs[r] for r in inverse]
-
-            return unpack, True
+            scaling = tuple((order.index(i), float(signal.scale), float(signal.offset))
+                            for i, signal in enumerate(signals))
+            checked = not all(_always_valid(layouts[i][1], signals[i], scale, offset)
+                              for i, (_, scale, offset) in enumerate(scaling))
+            return unpacker.unpack_from, scaling, checked
     names = [s.name for s in signals]
 
     def unpack_cantools(data: bytes) -> list[float]:
         decoded = message.decode(data, decode_choices=False, scaling=True)
         return [float(decoded[n]) for n in names]
 
-    return unpack_cantools, False
+    return unpack_cantools, None, True
+
+
+def _always_valid(code: str, signal, scale: float, offset: float) -> bool:
+    """Whether every raw value of an integer field scales to a finite value within the signal's DBC range.
+
+    raw * scale + offset is monotonic in raw (IEEE rounding is), so the two
+    ends of the raw range, computed as ``unpack`` computes values, decide.
+    """
+    if code in _FLOAT_FORMATS.values():
+        return False
+    bits = 8 * struct.calcsize(code)
+    low, high = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if code.islower() else (0, (1 << bits) - 1)
+    minimum = -math.inf if signal.minimum is None else float(signal.minimum)
+    maximum = math.inf if signal.maximum is None else float(signal.maximum)
+    return all(math.isfinite(v) and minimum <= v <= maximum for v in (low * scale + offset, high * scale + offset))
 
 
 class FrameDecoder:
@@ -158,8 +180,7 @@ class FrameDecoder:
                 entry[2].append(signal)
         self.routes: dict[int, Route] = {}
         for key, (message, targets, signals) in wanted.items():
-            unpack, precompiled = _compile(message, signals)
-            self.routes[key] = Route(message.name, message.length, tuple(targets), unpack, precompiled)
+            self.routes[key] = Route(message.name, message.length, tuple(targets), *_compile(message, signals))
 
     @staticmethod
     def _database(profile: DriveProfile):
@@ -179,7 +200,15 @@ class FrameDecoder:
         """The values of ``route``'s targets in ``data``; MalformedFrame if they cannot be."""
         if len(data) != route.length:
             raise MalformedFrame("length", f"{route.message}: {len(data)} bytes, expected {route.length}")
-        values = route.unpack(data)
+        if route.scaling is None:
+            values = route.unpack(data)
+        else:
+            raw = route.unpack(data)
+            values = []
+            for field, scale, offset in route.scaling:  # a loop: on CPython 3.11 cheaper than a comprehension
+                values.append(raw[field] * scale + offset)
+        if not route.checked:
+            return values
         for target, value in zip(route.targets, values):
             if not math.isfinite(value):
                 raise MalformedFrame("non_finite", f"{route.message}: {target.role} is {value}")

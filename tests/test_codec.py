@@ -120,6 +120,18 @@ def test_non_finite_and_out_of_range_values_are_malformed(tmp_path):
     assert err.value.kind == "out_of_range"
 
 
+def test_precompiled_values_are_checked_only_where_the_raw_range_exceeds_the_dbc_range(tmp_path, examples):
+    _, shipped = examples
+    # int32 x 1e-4 and int16 x 0.01: every raw value lies in the shipped DBC ranges
+    assert not any(route.checked for route in shipped.routes.values())
+    decoder = FrameDecoder([custom_profile(tmp_path)])
+    route = decoder.routes[292]  # Pos.Angle: int32 x 0.001 within [-1000, 1000]
+    assert route.precompiled and route.checked
+    with pytest.raises(MalformedFrame) as err:
+        decoder.decode(route, struct.pack("<i", 1_000_001))
+    assert err.value.kind == "out_of_range"
+
+
 def test_missing_message_or_signal_names_profile_key_and_dbc(tmp_path):
     with pytest.raises(ProfileError) as err:
         FrameDecoder([custom_profile(tmp_path, speed=SignalRef("Nope", "Speed"))])
