@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 from enum import Enum, IntEnum
+from typing import NamedTuple
 
 from .profile import DecisionSettings
 
@@ -38,9 +38,12 @@ class Transition(Enum):
     CLEAR = "clear"
 
 
-@dataclass(frozen=True)
-class Judgement:
-    """One detector's word on one step: ``passed`` is None where it could not judge."""
+class Judgement(NamedTuple):
+    """One detector's word on one step: ``passed`` is None where it could not judge.
+
+    A named tuple, not a frozen dataclass: every detector makes one a step,
+    and a tuple is made in half the time.
+    """
 
     passed: bool | None
     value: float
@@ -53,39 +56,41 @@ class Debouncer:
     def __init__(self, settings: DecisionSettings):
         self.settings = settings
         self.active = False
-        self._failed: deque[bool] = deque(maxlen=settings.window)
-        self._values: deque[float] = deque(maxlen=settings.window)
+        self._window: deque[Judgement] = deque(maxlen=settings.window)  # the judged steps, oldest first
+        self._size, self._raise_count, self._clear_count = settings.window, settings.raise_count, settings.clear_count
         self._failures = 0
         self._passes_in_a_row = 0
 
     def reset(self) -> None:
         """Forget the window (after a gap); an active fault stays active."""
-        self._failed.clear()
-        self._values.clear()
+        self._window.clear()
         self._failures = 0
         self._passes_in_a_row = 0
 
     @property
     def window_minimum(self) -> float:
         """min over the judged steps of the window, nan before the first."""
-        return min(self._values) if self._values else math.nan
+        return min(j.value for j in self._window) if self._window else math.nan
 
     def update(self, judgement: Judgement) -> Transition | None:
         """Account one step; return RAISE or CLEAR when the decision changes."""
-        if judgement.passed is None:
+        passed = judgement.passed
+        if passed is None:
             return None
-        failed = not judgement.passed
-        if len(self._failed) == self._failed.maxlen and self._failed[0]:
+        window = self._window
+        if len(window) == self._size and not window[0].passed:  # the oldest, a failure, leaves the window
             self._failures -= 1
-        self._failed.append(failed)
-        self._values.append(judgement.value)
-        self._failures += failed
-        self._passes_in_a_row = 0 if failed else self._passes_in_a_row + 1
-        if not self.active and self._failures >= self.settings.raise_count:
+        window.append(judgement)
+        if passed:
+            self._passes_in_a_row += 1
+        else:
+            self._failures += 1
+            self._passes_in_a_row = 0
+        if not self.active and self._failures >= self._raise_count:
             self.active = True
             self._passes_in_a_row = 0
             return Transition.RAISE
-        if self.active and self._passes_in_a_row >= self.settings.clear_count:
+        if self.active and self._passes_in_a_row >= self._clear_count:
             self.active = False
             return Transition.CLEAR
         return None
