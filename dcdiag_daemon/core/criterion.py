@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from math import isfinite
 from enum import IntEnum
 
 import numpy as np
@@ -64,6 +65,12 @@ class Verdict(IntEnum):
     def judged(self) -> bool:
         """True where the step counts for the decision (EVALUATED, STALLED)."""
         return self <= Verdict.STALLED
+
+
+# The members as plain module names for the per-step path: on CPython 3.11 reading an
+# attribute of an Enum class costs as much as the rest of a comparison.
+_EVALUATED, _STALLED, _STANDSTILL, _STARTING, _REVERSAL, _INVALID = (
+    Verdict.EVALUATED, Verdict.STALLED, Verdict.STANDSTILL, Verdict.STARTING, Verdict.REVERSAL, Verdict.INVALID)
 
 
 def observability_matrix(a: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -116,28 +123,29 @@ class Criterion:
 
     def verdict(self, w_measured: float, w_planned: float, w_planned_before: float | None = None) -> Verdict:
         """The verdict of one step (module table)."""
-        if not (math.isfinite(w_measured) and math.isfinite(w_planned)):
-            return Verdict.INVALID
-        moving = abs(w_measured) >= self.omega_min
-        commanded = abs(w_planned) >= self.omega_min
+        if not (isfinite(w_measured) and isfinite(w_planned)):
+            return _INVALID
+        omega_min = self.omega_min
+        moving = abs(w_measured) >= omega_min
+        commanded = abs(w_planned) >= omega_min
         if not moving:
             if not commanded:
-                return Verdict.STANDSTILL
-            if w_planned_before is not None and not abs(w_planned_before) >= self.omega_min:
-                return Verdict.STARTING
-            return Verdict.STALLED
+                return _STANDSTILL
+            if w_planned_before is not None and not abs(w_planned_before) >= omega_min:
+                return _STARTING
+            return _STALLED
         if commanded and (w_measured > 0.0) != (w_planned > 0.0):
-            return Verdict.REVERSAL
-        return Verdict.EVALUATED
+            return _REVERSAL
+        return _EVALUATED
 
     def evaluate(self, w_measured: float, w_planned: float,
                  w_planned_before: float | None = None) -> tuple[Verdict, float]:
         """(verdict, eq. 19 value det(A~_k)^n * det C) of one step."""
         verdict = self.verdict(w_measured, w_planned, w_planned_before)
-        if verdict is Verdict.EVALUATED:
+        if verdict is _EVALUATED:
             det_a = det_state_matrix(self.motor, self.step, w_measured, w_planned)
             return verdict, det_a**N_STATES * self.det_c
-        if verdict is Verdict.STALLED:
+        if verdict is _STALLED:
             return verdict, -math.inf
         return verdict, math.nan
 

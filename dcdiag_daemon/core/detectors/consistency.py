@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from math import fsum, isfinite, sqrt
 
 from ..decision import FaultKind, Judgement
 from ..profile import DriveProfile
@@ -31,6 +32,10 @@ from ..sample import Sample
 
 WINDOW = 100  # steps over which the angle and the integrated speed are compared
 SIGMAS = 6.0  # healthy simulated drives stay below 5.2 over 10^6 windows
+
+INVALID = Judgement(None, math.nan, "invalid")
+FILLING = Judgement(None, math.nan, "filling")
+STANDSTILL = Judgement(None, math.nan, "standstill")
 
 
 class ConsistencyDetector:
@@ -56,33 +61,38 @@ class ConsistencyDetector:
 
     def judge(self, sample: Sample) -> Judgement:
         w, phi = sample.speed, sample.position
-        if not (math.isfinite(w) and math.isfinite(phi)):
+        if not (isfinite(w) and isfinite(phi)):
             self.reset()
-            return Judgement(None, math.nan, "invalid")
-        if self._angles and abs(phi - self._angles[-1]) > self._max_turn:
+            return INVALID
+        angles = self._angles
+        if angles and abs(phi - angles[-1]) > self._max_turn:
             self.reset()
-        if self._angles:
+            angles = self._angles
+        # the three windows fill together: full once there are WINDOW + 1 angles (and WINDOW increments)
+        full = len(angles) == WINDOW + 1
+        if angles:
             increment = 0.5 * self.step * (self._last_speed + w)
-            if len(self._increments) == WINDOW:
+            if full:
                 self._integral -= self._increments[0]
             self._increments.append(increment)
             self._integral += increment
-        if len(self._squares) == WINDOW + 1:
+        square = w * w
+        if full:
             self._sum_squares -= self._squares[0]
-        self._squares.append(w * w)
-        self._sum_squares += w * w
-        self._angles.append(phi)
+        self._squares.append(square)
+        self._sum_squares += square
+        angles.append(phi)
         self._last_speed = w
         self._since_resum += 1
         if self._since_resum >= WINDOW:  # running sums drift: add them up afresh now and then
-            self._integral, self._sum_squares = math.fsum(self._increments), math.fsum(self._squares)
+            self._integral, self._sum_squares = fsum(self._increments), fsum(self._squares)
             self._since_resum = 0
-        if len(self._angles) <= WINDOW:
-            return Judgement(None, math.nan, "filling")
+        if len(angles) <= WINDOW:
+            return FILLING
         if self._sum_squares < self._resting:
-            return Judgement(None, math.nan, "standstill")
-        first = self._angles[0]
-        sigma = math.sqrt(self._var_angle * (first * first + phi * phi)
-                          + self._var_speed * self._sum_squares + self._var_rule)
+            return STANDSTILL
+        first = angles[0]
+        sigma = sqrt(self._var_angle * (first * first + phi * phi)
+                     + self._var_speed * self._sum_squares + self._var_rule)
         z = abs(phi - first - self._integral) / sigma
         return Judgement(z <= SIGMAS, z, "")

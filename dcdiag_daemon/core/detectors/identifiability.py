@@ -8,6 +8,7 @@ from ..profile import DriveProfile
 from ..sample import Sample
 
 REASONS = {v: v.name.lower() for v in Verdict}
+_JUDGED = {v: v.judged for v in Verdict}  # a dict read, cheaper per step than the property
 
 
 class IdentifiabilityDetector:
@@ -15,14 +16,16 @@ class IdentifiabilityDetector:
 
     def __init__(self, profile: DriveProfile):
         self.criterion = Criterion.from_profile(profile)
+        self._evaluate, self._gamma = self.criterion.evaluate, self.criterion.gamma
         self._planned_before: float | None = None  # omega*(k), from the step before
 
     def judge(self, sample: Sample) -> Judgement:
-        verdict, value = self.criterion.evaluate(sample.speed, sample.planned_speed, self._planned_before)
-        self._planned_before = sample.planned_speed
-        if not verdict.judged:
+        planned = sample.planned_speed
+        verdict, value = self._evaluate(sample.speed, planned, self._planned_before)
+        self._planned_before = planned
+        if not _JUDGED[verdict]:
             return Judgement(None, value, REASONS[verdict])
-        return Judgement(value > self.criterion.gamma, value, REASONS[verdict])
+        return Judgement(value > self._gamma, value, REASONS[verdict])
 
     def reset(self) -> None:
         """After a gap the previous step's plan is unknown."""

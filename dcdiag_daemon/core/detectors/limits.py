@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import math
+from math import isnan
 
 from ..decision import FaultKind, Judgement
 from ..profile import DriveProfile
 from ..sample import Sample
+
+
+INVALID = Judgement(None, math.nan, "invalid")
 
 
 class LimitDetector:
@@ -26,12 +30,13 @@ class LimitDetector:
 
     def judge(self, sample: Sample) -> Judgement:
         i, u, w = self._inverse
-        ratios = (abs(sample.current) * i, abs(sample.speed) * w)
-        if not math.isnan(sample.voltage):
-            ratios += (abs(sample.voltage) * u,)
-        if any(math.isnan(r) for r in ratios):
-            return Judgement(None, math.nan, "invalid")
-        worst = max(ratios)
+        current, speed = abs(sample.current) * i, abs(sample.speed) * w
+        if isnan(current) or isnan(speed):
+            return INVALID
+        worst = max(current, speed)
+        voltage = sample.voltage  # nan where the layout carries none
+        if not isnan(voltage):
+            worst = max(worst, abs(voltage) * u)
         return Judgement(worst <= 1.0, worst, "")
 
     def reset(self) -> None:
