@@ -50,16 +50,29 @@ class Pipeline:
             for p in profiles
         ]
         self.counts = FrameCounts()
-        self._routes = self.decoder.routes
+        # per frame id, its route and, per drive it feeds (in the drives' order), what on_frame calls
+        self._routes = {key: (route, self._deliveries(route)) for key, route in self.decoder.routes.items()}
         self._sync_assemblers = [self.drives[i].assembler for i in self.decoder.sync_drives]
+
+    def _deliveries(self, route) -> list[tuple]:
+        """(drive, its assembler's on_part, the part of the frame, its diagnosis' observe) per drive of ``route``."""
+        indices: dict[int, list[int]] = {}
+        for index, target in enumerate(route.targets):
+            indices.setdefault(target.drive, []).append(index)
+        out = []
+        for d, mine in indices.items():
+            drive = self.drives[d]
+            part = drive.assembler.part([route.targets[i].role for i in mine], mine)
+            out.append((drive, drive.assembler.on_part, part, drive.diagnosis.observe))
+        return out
 
     def on_frame(self, can_id: int, data: bytes, timestamp: float, *, is_extended: bool = False,
                  is_remote: bool = False) -> list[tuple[Drive, FaultEvent]]:
         """One received data or remote frame; error frames go to ``on_error_frame``."""
         self.counts.received += 1
         key = route_key(can_id, is_extended)
-        route = self._routes.get(key)
-        if route is None:
+        entry = self._routes.get(key)
+        if entry is None:
             if key == SYNC_KEY and self._sync_assemblers and not is_remote:
                 for assembler in self._sync_assemblers:
                     assembler.on_sync(timestamp)
@@ -69,6 +82,7 @@ class Pipeline:
         if is_remote:
             self.counts.remote += 1
             return []
+        route, deliveries = entry
         try:
             values = self.decoder.decode(route, data)
         except MalformedFrame as err:
@@ -77,11 +91,11 @@ class Pipeline:
                 self.drives[drive].malformed[err.kind] += 1
             return []
         events = []
-        for target, value in zip(route.targets, values):
-            drive = self.drives[target.drive]
-            sample = drive.assembler.on_value(target.role, value, timestamp)
+        for drive, on_part, part, observe in deliveries:
+            sample = on_part(part, values, timestamp)
             if sample is not None:
-                events.extend((drive, e) for e in drive.diagnosis.observe(sample))
+                for event in observe(sample):
+                    events.append((drive, event))
         return events
 
     def on_error_frame(self) -> None:

@@ -9,16 +9,30 @@ completes it is the frame that judges it.  Anything else is counted: a role
 seen again in an open step (duplicate; the later value is kept, since the
 earlier one may be a late frame of the step before), a step closed before it
 was complete (incomplete), frames before the first SYNC (unsynchronised).
+
+A frame hands over its share of a step at once (``on_part``, with a ``Part``
+made once per frame id); ``on_value`` hands over one role.  The open step is
+a fixed list of values in the order of ``Sample``'s fields and a bit per
+role that has arrived, so that nothing is allocated per frame.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
+from typing import NamedTuple
 
-from .sample import Sample
+from .sample import ROLES, Sample
 
 _GAP_STEPS = 1.5  # a step later than this many step times after the last breaks continuity
+_SLOT = {role: slot for slot, role in enumerate(ROLES)}
+
+
+class Part(NamedTuple):
+    """The roles one frame carries of a drive's step: their bits, and (slot, index into the frame's values)."""
+
+    mask: int
+    slots: tuple[tuple[int, int], ...]
 
 
 class StepAssembler:
@@ -26,7 +40,11 @@ class StepAssembler:
         self.roles = tuple(roles)
         self.step = step
         self.sync = sync
-        self._values: dict[str, float] = {}
+        self._complete = self.part(self.roles).mask
+        self._half_step = step / 2
+        self._gap = _GAP_STEPS * step
+        self._values = [math.nan] * len(ROLES)  # by slot; a role the layout lacks (voltage) stays nan
+        self._arrived = 0  # bits of the roles of the open step that have arrived
         self._opened: float | None = None  # when the open step began; None = no step open
         self._emitted = False  # the open (SYNC) step was already emitted
         self._last_time = -math.inf
@@ -34,9 +52,16 @@ class StepAssembler:
         self.incomplete = 0
         self.unsynchronised = 0
 
+    def part(self, roles: Sequence[str], indices: Sequence[int] | None = None) -> Part:
+        """A frame's share of a step: ``roles``, found at ``indices`` (default 0, 1, ...) of its values."""
+        if not set(roles) <= set(self.roles):
+            raise ValueError(f"roles {sorted(set(roles) - set(self.roles))} are not in this layout")
+        indices = range(len(roles)) if indices is None else indices
+        return Part(sum(1 << _SLOT[r] for r in set(roles)), tuple((_SLOT[r], i) for r, i in zip(roles, indices)))
+
     def reset(self) -> None:
         """Drop the open step and continuity (after the bus was down)."""
-        self._values.clear()
+        self._arrived = 0
         self._opened = None
         self._emitted = False
         self._last_time = -math.inf
@@ -45,50 +70,53 @@ class StepAssembler:
         """A SYNC frame: close the open step, open the next."""
         if self._opened is not None and not self._emitted:
             self.incomplete += 1
-        self._values.clear()
+        self._arrived = 0
         self._opened = timestamp
         self._emitted = False
 
     def on_value(self, role: str, value: float, timestamp: float) -> Sample | None:
         """One decoded measurement; returns the sample it completes, if any."""
+        return self.on_part(self.part((role,)), (value,), timestamp)
+
+    def on_part(self, part: Part, values: Sequence[float], timestamp: float) -> Sample | None:
+        """The values of one frame's roles; returns the sample they complete, if any.
+
+        Counts as ``on_value`` of each role in turn would: a frame's roles
+        all share its timestamp, and no other frame carries them.
+        """
+        mask, slots = part
         if self.sync:
             if self._opened is None:
-                self.unsynchronised += 1
+                self.unsynchronised += len(slots)
                 return None
-            if self._emitted or role in self._values:
-                self.duplicates += 1
-                if self._emitted:
-                    return None
+            if self._emitted:
+                self.duplicates += len(slots)
+                return None
+            self.duplicates += (self._arrived & mask).bit_count()
         elif self._opened is None:
             self._opened = timestamp
-        elif timestamp - self._opened > self.step / 2:
+        elif timestamp - self._opened > self._half_step:
             # the open step is stale: its missing roles are not coming
             self.incomplete += 1
-            self._values.clear()
+            self._arrived = 0
             self._opened = timestamp
-        elif role in self._values:
-            self.duplicates += 1
-        self._values[role] = value
-        if len(self._values) < len(self.roles):
+        else:
+            self.duplicates += (self._arrived & mask).bit_count()
+        store = self._values
+        for slot, index in slots:
+            store[slot] = values[index]
+        self._arrived |= mask
+        if self._arrived != self._complete:
             return None
         return self._emit()
 
     def _emit(self) -> Sample:
         time = self._opened
-        v = self._values
-        sample = Sample(
-            time=time,
-            current=v["current"],
-            speed=v["speed"],
-            position=v["position"],
-            planned_speed=v["planned_speed"],
-            voltage=v.get("voltage", math.nan),
-            continuous=time - self._last_time <= _GAP_STEPS * self.step,
-        )
+        sample = Sample(time, *self._values, continuous=time - self._last_time <= self._gap)
         self._last_time = time
         if self.sync:
             self._emitted = True
         else:
-            self._values = {}
+            self._arrived = 0
             self._opened = None
         return sample

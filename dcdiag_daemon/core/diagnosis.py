@@ -38,6 +38,8 @@ class DriveDiagnosis:
         self.profile = profile
         self.detectors = detectors if detectors is not None else default_detectors(profile)
         self.debouncers = [Debouncer(profile.decision) for _ in self.detectors]
+        # what observe calls per step, looked up once
+        self._steps = [(d.judge, b.update, d.kind) for d, b in zip(self.detectors, self.debouncers)]
         self.timeout = profile.frames.timeout if profile.frames else DEFAULT_TIMEOUT
         self.startup_grace = max(startup_grace, self.timeout)
         self.last_sample: Sample | None = None
@@ -66,19 +68,19 @@ class DriveDiagnosis:
                 detector.reset()
                 debouncer.reset()
         self.last_sample = sample
-        for i, (detector, debouncer) in enumerate(zip(self.detectors, self.debouncers)):
-            judgement = detector.judge(sample)
-            self.last_judgements[i] = judgement
-            if i == 0:
-                if judgement.passed is None:
-                    self.not_evaluated[judgement.reason] += 1
-                else:
-                    self.steps_judged += 1
-                    if judgement.value < self.minimum:
-                        self.minimum, self.minimum_time = judgement.value, sample.time
-            transition = debouncer.update(judgement)
+        judgements = self.last_judgements
+        for i, (judge, update, kind) in enumerate(self._steps):
+            judgement = judgements[i] = judge(sample)
+            transition = update(judgement)
             if transition is not None:  # a raise comes on a failing step: its value decided it
-                events.append(FaultEvent(sample.time, detector.kind, transition, judgement.value))
+                events.append(FaultEvent(sample.time, kind, transition, judgement.value))
+        eq19 = judgements[0]
+        if eq19.passed is None:
+            self.not_evaluated[eq19.reason] += 1
+        else:
+            self.steps_judged += 1
+            if eq19.value < self.minimum:
+                self.minimum, self.minimum_time = eq19.value, sample.time
         return events
 
     def check_silence(self, now: float) -> FaultEvent | None:
