@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from . import __version__
-from .commands import check, figure1, monitor, replay, run, simulate
+from .commands import calibrate, check, figure1, monitor, replay, run, simulate
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -19,7 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_arguments(parser)
     parser.set_defaults(run=run.run_daemon)
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
-    for command in (check, figure1, simulate, replay, monitor):
+    for command in (check, figure1, simulate, replay, monitor, calibrate):
         command.add_subparser(subparsers)
     return parser
 

@@ -14,6 +14,7 @@ from typing import Any
 import yaml
 
 from .core.measuring import measuring_system_identifiable
+from .core.calibration import Tolerances
 from .core.trajectory import PRESETS
 from .core.profile import (
     ChannelAccuracy,
@@ -200,6 +201,12 @@ def parse_profile(data: Any, source: str, path: Path | None = None) -> DriveProf
     trajectory = top.text("trajectory", "cnc")
     if trajectory not in PRESETS:
         raise top.error("trajectory", f"expected one of {', '.join(PRESETS)}, got {trajectory!r}")
+    calibration = top.raw("calibration", None)  # tolerance bands, read by `calibrate` only
+    if calibration is not None:
+        try:
+            Tolerances.from_mapping(calibration)
+        except ValueError as err:
+            raise ProfileError(source, "", str(err)) from None
     top.finish()
     return DriveProfile(
         name=name, node_id=node_id, motor=motor, nominal_speed=nominal_speed,

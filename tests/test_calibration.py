@@ -25,6 +25,7 @@ from dcdiag_daemon.core.faults import parse_fault
 from dcdiag_daemon.core.profile import DecisionSettings
 from dcdiag_daemon.core.sample import Sample
 from dcdiag_daemon.core.simulator import DriveSimulator
+from dcdiag_daemon.parallel import process_pool
 from dcdiag_daemon.profiles import load_profile
 
 from .conftest import DRIVES, ISERMANN, make_profile
@@ -214,7 +215,7 @@ def test_a_calibration_batch_times_detection_as_the_live_daemon():
               parse_fault("resistance:x1.3@0.5s"), None]
     seeds = np.random.SeedSequence(5).spawn(len(faults))
     specs = tuple(RunSpec(ISERMANN, None if f is None else i, f, s) for i, (f, s) in enumerate(zip(faults, seeds)))
-    results = cal._simulate_batch(cal._Batch(profile, trajectory, 2500, specs, 0.3, 0))
+    results = cal.simulate_batch(cal.Batch(profile, trajectory, 2500, specs, 0.3, 0))
     sim = DriveSimulator(profile, trajectory, runs=len(faults), faults=[(f,) if f else () for f in faults],
                          seed=list(seeds))
     telemetry = sim.run(2500)
@@ -246,8 +247,7 @@ def test_gamma_lands_where_the_hand_computation_puts_it():
     profile = make_profile(h=(0.0, 0.0, 0.0), trajectory="ramps",
                            decision=DecisionSettings(window=400, raise_count=400, clear_count=400))
     exact = Tolerances(R=(1, 1), warm_up=0.0, L=(1, 1), k=(1, 1), J=(1, 1), kfr=(1, 1))
-    result = cal.calibrate(profile, healthy_runs=2, cases=[], duration=3.0, margin=0.1, tolerances=exact,
-                           workers=1)
+    result = cal.calibrate(profile, healthy_runs=2, cases=[], duration=3.0, margin=0.1, tolerances=exact)
     cruise = _cruise_value(1.0)  # 0.48429...
     assert result.healthy_c == pytest.approx([cruise, cruise], rel=1e-4)
     assert result.gamma == math.floor(cruise * 0.9 * 1000) / 1000  # 0.435...: rounded down to 3 digits
@@ -260,17 +260,17 @@ CASES = [FaultCase("jam", 2.64), FaultCase("speed-sensor:dropout"), FaultCase("r
 @pytest.fixture(scope="module")
 def small_calibration():
     profile = make_profile()
-    return profile, cal.calibrate(profile, healthy_runs=40, runs_per_case=4, cases=CASES, duration=3.2, seed=7,
-                                  workers=1)
+    return profile, cal.calibrate(profile, healthy_runs=40, runs_per_case=4, cases=CASES, duration=3.2, seed=7)
 
 
 def test_calibration_is_reproducible_and_independent_of_the_workers(small_calibration):
     profile, first = small_calibration
-    again = cal.calibrate(profile, healthy_runs=40, runs_per_case=4, cases=CASES, duration=3.2, seed=7, workers=2)
+    again = cal.calibrate(profile, healthy_runs=40, runs_per_case=4, cases=CASES, duration=3.2, seed=7,
+                          run_batches=process_pool(2))
     assert np.array_equal(first.healthy_c, again.healthy_c) and first.gamma == again.gamma
     assert [(r.detected, r.median_time, r.worst_time) for r in first.rows] == \
         [(r.detected, r.median_time, r.worst_time) for r in again.rows]
-    other = cal.calibrate(profile, healthy_runs=40, cases=[], duration=3.2, seed=8, workers=1)
+    other = cal.calibrate(profile, healthy_runs=40, cases=[], duration=3.2, seed=8)
     assert not np.array_equal(first.healthy_c, other.healthy_c)
 
 
@@ -283,11 +283,11 @@ def test_a_calibrated_profile_is_quiet_on_fresh_runs_and_catches_what_its_table_
     trajectory = cal.run_trajectory(profile, 3.2)
     steps = 3200
     fresh = cal.healthy_specs(profile, 40, seed=1234, tolerances=Tolerances())
-    quiet = cal._simulate_batch(cal._Batch(calibrated, trajectory, steps, tuple(fresh), result.gamma, 0))
+    quiet = cal.simulate_batch(cal.Batch(calibrated, trajectory, steps, tuple(fresh), result.gamma, 0))
     assert not any(r.raised_before_onset for r in quiet)
     caught = [c for c in CASES if rates[FaultCase(c.kind, c.severity).name] == 1.0]
     fresh = cal.faulty_specs(profile, caught, 4, seed=1234, tolerances=Tolerances(), duration=3.2)
-    runs = cal._simulate_batch(cal._Batch(calibrated, trajectory, steps, tuple(fresh), result.gamma, 0))
+    runs = cal.simulate_batch(cal.Batch(calibrated, trajectory, steps, tuple(fresh), result.gamma, 0))
     assert all(r.detected for r in runs)
 
 

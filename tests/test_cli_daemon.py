@@ -1,6 +1,7 @@
 """``dcdiag-daemon --bus`` as a process: configuration errors, signals, plain lines."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -18,8 +19,8 @@ def daemon(*args, env=None, **kw):
 
 def test_bad_profile_stops_the_start_with_78_naming_file_and_key(tmp_path):
     bad = tmp_path / "x.yaml"
-    bad.write_text((DRIVES / "x-axis.yaml").read_text().replace("gamma: 0.04", "gamma: lots").replace(
-        "dbc: dcdiag.dbc", f"dbc: {DRIVES / 'dcdiag.dbc'}"))
+    text = re.sub(r"gamma: \S+", "gamma: lots", (DRIVES / "x-axis.yaml").read_text())
+    bad.write_text(text.replace("dbc: dcdiag.dbc", f"dbc: {DRIVES / 'dcdiag.dbc'}"))
     p = daemon("--bus", "x", "--interface", "virtual", "--profiles", str(bad), "--no-tui")
     out, err = p.communicate(timeout=30)
     assert p.returncode == 78

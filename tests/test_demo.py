@@ -11,7 +11,7 @@ def test_demo_runs_non_interactively_and_reports_its_fault():
     out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "--demo", "--duration", "7"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert re.search(r"<3>RAISE y-axis \(node 2\) unidentifiable: eq. 19 value -inf <= gamma 0.05", out.stderr)
+    assert re.search(r"<3>RAISE y-axis \(node 2\) unidentifiable: eq. 19 value \S+ <= gamma 0.515", out.stderr)
     assert "<5>CLEAR y-axis (node 2) unidentifiable" in out.stderr
     caught = re.search(r"demo: y-axis jammed \(24.75 N\*m\) at \S+: caught (\d+\.\d+) s later", out.stdout)
     assert caught and float(caught.group(1)) < 0.05

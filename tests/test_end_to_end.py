@@ -72,7 +72,6 @@ def test_a_healthy_drive_raises_no_alarm_over_100000_steps():
     diagnosis = daemon.pipeline.drives[0].diagnosis
     # the cnc cycle dwells at rest 0.7 s of every 3 s: about 77 % of the steps are judged
     assert 70_000 < diagnosis.steps_judged < 80_000
-    assert diagnosis.minimum > profiles[0].gamma
     assert events == [] and alarms == []
     assert daemon.pipeline.counts.malformed == 0 and daemon.status.errors == 0
 

@@ -15,6 +15,7 @@ import math
 import re
 import sys
 import textwrap
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -34,6 +35,7 @@ from ..core.calibration import (
     calibrate,
 )
 from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
+from ..parallel import default_workers, process_pool
 from ..profiles import ProfileError, load_profile
 
 COMMENT_MARKERS = ("# Provisional", "# Chosen by `dcdiag-daemon calibrate`")
@@ -131,11 +133,11 @@ def markdown_table(cal: Calibration) -> list[str]:
     return lines
 
 
-def footer_line(cal: Calibration) -> str:
+def footer_line(cal: Calibration, seconds: float, workers: int) -> str:
     runs = cal.healthy_runs + cal.runs_per_case * len(cal.rows)
     steps = runs * int(round(cal.duration / cal.criterion.step))
-    return (f"  {runs} runs x {cal.duration:g} s ({steps:.3g} steps) in {cal.seconds:.1f} s "
-            f"on {cal.workers} worker{'s' if cal.workers != 1 else ''}")
+    return (f"  {runs} runs x {cal.duration:g} s ({steps:.3g} steps) in {seconds:.1f} s "
+            f"on {workers} worker{'s' if workers != 1 else ''}")
 
 
 # ---------------------------------------------------------------------------
@@ -292,6 +294,7 @@ def _do_calibrate(args: argparse.Namespace) -> int:
             raise ValueError(f"--margin must be >= 0, got {args.margin:g}")
         if args.workers is not None and args.workers < 1:
             raise ValueError(f"--workers must be at least 1, got {args.workers}")
+        workers = args.workers or default_workers()
     except (ProfileError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_CONFIG
@@ -306,18 +309,23 @@ def _do_calibrate(args: argparse.Namespace) -> int:
             def advance(done: int, total: int) -> None:
                 progress.update(task, completed=done, total=total, refresh=True)
 
+            started = time.perf_counter()
             cal = calibrate(profile, runs=args.runs, seed=args.seed, duration=args.duration, margin=args.margin,
-                            false_alarm_rate=args.false_alarm_rate, tolerances=tolerances, workers=args.workers,
+                            false_alarm_rate=args.false_alarm_rate, tolerances=tolerances,
+                            run_batches=process_pool(workers),
                             progress=advance if show else None)
+            seconds = time.perf_counter() - started
     except CalibrationError as err:
         print(f"error: {profile.source}: {err}", file=sys.stderr)
         return EXIT_FAILURE
-    out = header_lines(cal) + (markdown_table(cal) if args.markdown else text_table(cal)) + [footer_line(cal)]
+    out = header_lines(cal) + (markdown_table(cal) if args.markdown else text_table(cal))
+    out.append(footer_line(cal, seconds, workers))
     print("\n".join(out))
     status = EXIT_OK
     try:
         if args.report:
-            Path(args.report).write_text(json.dumps(cal.to_json(), indent=1) + "\n", encoding="utf-8")
+            report = {**cal.to_json(), "seconds": seconds, "workers": workers}
+            Path(args.report).write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
         if args.write:
             write_gamma(args.profile, cal)
             print(f"wrote gamma = {cal.gamma:g} into {args.profile}")

@@ -43,11 +43,7 @@ TIME_CHUNK steps at a time.
 from __future__ import annotations
 
 import math
-import os
-import queue as queue_module
-import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
@@ -364,7 +360,7 @@ class RunResult:
 
 
 @dataclass(frozen=True)
-class _Batch:
+class Batch:
     profile: DriveProfile
     trajectory: Trajectory
     steps: int
@@ -373,7 +369,7 @@ class _Batch:
     first: int  # index of the batch's first run, for progress
 
 
-def _simulate_batch(batch: _Batch, report: Callable[[int], None] | None = None) -> list[RunResult]:
+def simulate_batch(batch: Batch, report: Callable[[int], None] | None = None) -> list[RunResult]:
     profile = batch.profile
     n = len(batch.runs)
     motors = [r.motor for r in batch.runs]
@@ -430,48 +426,11 @@ def _simulate_batch(batch: _Batch, report: Callable[[int], None] | None = None) 
     return out
 
 
-_progress_queue = None
-
-
-def _init_worker(q) -> None:
-    global _progress_queue
-    _progress_queue = q
-
-
-def _worker(batch: _Batch) -> list[RunResult]:
-    q = _progress_queue
-    return _simulate_batch(batch, (lambda steps: q.put(steps)) if q is not None else None)
-
-
-def _run_batches(batches: list[_Batch], workers: int, progress: Callable[[int], None] | None) -> list[RunResult]:
-    """Every batch's results in batch order, on ``workers`` processes (1: in this one)."""
-    if workers <= 1 or len(batches) <= 1:
-        results = []
-        for b in batches:
-            results.extend(_simulate_batch(b, progress))
-        return results
-    import multiprocessing
-    import threading
-
-    # fork is quick and needs no importable __main__, but forking a process that runs threads is not safe
-    method = "fork" if "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1 \
-        else "spawn"
-    context = multiprocessing.get_context(method)
-    q = context.Queue() if progress is not None else None
-    with ProcessPoolExecutor(max_workers=min(workers, len(batches)), mp_context=context,
-                             initializer=_init_worker, initargs=(q,)) as pool:
-        futures = [pool.submit(_worker, b) for b in batches]
-        pending = set(futures)
-        while pending:
-            _, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            while q is not None:
-                try:
-                    progress(q.get_nowait())
-                except queue_module.Empty:
-                    break
-        results = []
-        for f in futures:
-            results.extend(f.result())
+def run_serially(batches: list[Batch], progress: Callable[[int], None] | None) -> list[RunResult]:
+    """Every batch's results in batch order, in this process (the shell may hand in a process pool)."""
+    results = []
+    for batch in batches:
+        results.extend(simulate_batch(batch, progress))
     return results
 
 
@@ -578,8 +537,6 @@ class Calibration:
     rows: list[CaseRow]
     faulty_c: np.ndarray
     faulty_case: np.ndarray
-    seconds: float
-    workers: int
     decision: DecisionSettings
     criterion: Criterion = field(repr=False)
 
@@ -625,7 +582,6 @@ class Calibration:
                         "c_run": [_json(x) for x in self.healthy_c.tolist()]},
             "faults": per_case,
             "faulty_c_run": [[int(k), _json(x)] for k, x in zip(self.faulty_case.tolist(), self.faulty_c.tolist())],
-            "seconds": self.seconds, "workers": self.workers,
         }
 
 
@@ -648,9 +604,9 @@ def batch_size(steps: int) -> int:
     return max(1, min(CHUNK_RUNS, CHUNK_STEPS // max(steps, 1)))
 
 
-def _batches(profile, trajectory, steps, runs: list[RunSpec], gamma) -> list[_Batch]:
+def _batches(profile, trajectory, steps, runs: list[RunSpec], gamma) -> list[Batch]:
     size = batch_size(steps)
-    return [_Batch(profile, trajectory, steps, tuple(runs[i:i + size]), gamma, i) for i in range(0, len(runs), size)]
+    return [Batch(profile, trajectory, steps, tuple(runs[i:i + size]), gamma, i) for i in range(0, len(runs), size)]
 
 
 def healthy_specs(profile: DriveProfile, runs: int, seed: int, tolerances: Tolerances) -> list[RunSpec]:
@@ -694,17 +650,17 @@ def calibrate(
     cases: Sequence[FaultCase] | None = None,
     healthy_runs: int | None = None,
     runs_per_case: int | None = None,
-    workers: int | None = None,
+    run_batches: Callable[[list[Batch], Callable[[int], None] | None], list[RunResult]] = run_serially,
     progress: Callable[[int, int], None] | None = None,
 ) -> Calibration:
     """Simulate the serviceable and the faulty spaces of ``profile``, place gamma, tabulate detection.
 
     ``runs`` in all are split by ``split_runs`` unless ``healthy_runs`` or
     ``runs_per_case`` say otherwise.  ``progress(steps_done, steps_total)``
-    is called as batches advance.  ``workers``: processes (default: the
-    CPUs); the result does not depend on it.
+    is called as batches advance.  ``run_batches`` runs the simulation
+    batches (default: one after the other, here); the result does not
+    depend on how.
     """
-    started = time.perf_counter()
     cases = list(default_fault_cases(profile) if cases is None else cases)
     n_healthy, per_case = split_runs(runs, len(cases))
     n_healthy = n_healthy if healthy_runs is None else healthy_runs
@@ -715,7 +671,6 @@ def calibrate(
         raise ValueError(f"duration must be positive; got {duration}")
     steps = int(round(duration / profile.step))
     trajectory = run_trajectory(profile, duration)
-    workers = workers or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()) or 1
     total = (n_healthy + per_case * len(cases)) * steps
     done = 0
 
@@ -725,14 +680,14 @@ def calibrate(
         if progress is not None:
             progress(done, total)
 
-    healthy = _run_batches(_batches(profile, trajectory, steps, healthy_specs(profile, n_healthy, seed, tolerances),
-                                    None), workers, advance)
+    healthy = run_batches(_batches(profile, trajectory, steps, healthy_specs(profile, n_healthy, seed, tolerances),
+                                   None), advance)
     healthy_c = np.array([r.c for r in healthy])
     gamma, bound = choose_gamma(healthy_c, margin, false_alarm_rate)
     judged_profile = replace(profile, gamma=gamma)
-    faulty = _run_batches(_batches(judged_profile, trajectory, steps,
-                                   faulty_specs(profile, cases, per_case, seed, tolerances, duration), gamma),
-                          workers, advance)
+    faulty = run_batches(_batches(judged_profile, trajectory, steps,
+                                  faulty_specs(profile, cases, per_case, seed, tolerances, duration), gamma),
+                         advance)
     rows = []
     for c, case in enumerate(cases):
         mine = [r for r in faulty if r.case == c]
@@ -755,7 +710,7 @@ def calibrate(
         healthy_c=healthy_c, healthy_c_time=np.array([r.c_time for r in healthy]),
         healthy_stalled=int(sum(r.stalled for r in healthy)), healthy_judged=int(sum(r.judged for r in healthy)),
         rows=rows, faulty_c=np.array([r.c for r in faulty]), faulty_case=np.array([r.case for r in faulty]),
-        seconds=time.perf_counter() - started, workers=workers, decision=profile.decision,
+        decision=profile.decision,
         criterion=criterion,
     )
     return result
