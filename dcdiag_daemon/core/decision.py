@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 from enum import Enum, IntEnum
-from typing import NamedTuple
 
 from .profile import DecisionSettings
 
@@ -38,11 +38,13 @@ class Transition(Enum):
     CLEAR = "clear"
 
 
-class Judgement(NamedTuple):
+@dataclass(slots=True)
+class Judgement:
     """One detector's word on one step: ``passed`` is None where it could not judge.
 
-    A named tuple, not a frozen dataclass: every detector makes one a step,
-    and a tuple is made in half the time.
+    Not frozen, though nothing changes one: every detector makes one a step,
+    and a frozen dataclass sets each field through ``object.__setattr__``,
+    which takes four times as long.
     """
 
     passed: bool | None
