@@ -1,0 +1,81 @@
+"""Frames/s through decode -> step assembly -> judging -> decision, beside the virtual bus's own rate.
+
+The pipeline is fed in process, as the daemon's receive loop feeds it, with
+no bus.  Beside it, on the same frames, python-can's ``virtual`` bus as the
+daemon uses it: one thread builds each frame as a ``can.Message`` and sends
+it, another receives it on a bus with the daemon's filters (python-can
+filters a virtual bus in Python; SocketCAN filters in the kernel).  That is
+the rate the target compares with (can.md's 43k frames/s).  Given too: the
+same with sending and receiving in one thread, one frame at a time (no
+hand-over between threads, the cheapest the bus gets), with and without
+the filters.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import can
+
+from dcdiag_daemon.bus import filters_for
+from dcdiag_daemon.pipeline import Pipeline
+
+from . import drives
+from .common import Stopwatch, rate, result
+
+TARGET_RATIO = 10.0
+
+
+def pipeline_rate(profiles, frames) -> float:
+    pipeline = Pipeline(profiles, 0.0)
+    on_frame = pipeline.on_frame
+    with Stopwatch() as watch:
+        for t, can_id, data, extended in frames:
+            on_frame(can_id, data, t, is_extended=extended)
+    return rate(len(frames), watch.seconds)
+
+
+def virtual_bus_rate(frames, filters, threaded: bool) -> float:
+    sender = can.Bus("bench-pipeline", interface="virtual", preserve_timestamps=True)
+    receiver = can.Bus("bench-pipeline", interface="virtual", can_filters=filters)
+    send, recv, message = sender.send, receiver.recv, can.Message
+    try:
+        with Stopwatch() as watch:
+            if threaded:
+                thread = threading.Thread(target=lambda: [recv() for _ in range(len(frames))])
+                thread.start()
+                for t, can_id, data, extended in frames:
+                    send(message(timestamp=t, arbitration_id=can_id, data=data, is_extended_id=extended))
+                thread.join()
+            else:
+                for t, can_id, data, extended in frames:
+                    send(message(timestamp=t, arbitration_id=can_id, data=data, is_extended_id=extended))
+                    recv()
+    finally:
+        sender.shutdown()
+        receiver.shutdown()
+    return rate(len(frames), watch.seconds)
+
+
+def run(quick: bool) -> dict:
+    profiles = drives.eight_drives()
+    frames = list(drives.stream(200_000 if quick else 1_000_000))
+    bus_frames = frames[:50_000 if quick else 200_000]
+    filters = filters_for(Pipeline(profiles, 0.0).decoder.filter_ids())
+    # interleaved, best of each: a neighbour's burst of load slows one run, not the comparison
+    best = dict.fromkeys(("pipeline", "threaded", "one_thread", "one_thread_unfiltered"), 0.0)
+    for _ in range(2 if quick else 3):
+        best["pipeline"] = max(best["pipeline"], pipeline_rate(profiles, frames))
+        best["threaded"] = max(best["threaded"], virtual_bus_rate(bus_frames, filters, threaded=True))
+        best["one_thread"] = max(best["one_thread"], virtual_bus_rate(bus_frames, filters, threaded=False))
+        best["one_thread_unfiltered"] = max(best["one_thread_unfiltered"],
+                                            virtual_bus_rate(bus_frames, None, threaded=False))
+    ratio = best["pipeline"] / best["threaded"]
+    figures = {"drives": len(profiles), "frames": len(frames), "pipeline_frames_per_s": round(best["pipeline"]),
+               "pipeline_us_per_frame": round(1e6 / best["pipeline"], 3),
+               "virtual_bus_frames_per_s": round(best["threaded"]),
+               "virtual_bus_one_thread_frames_per_s": round(best["one_thread"]),
+               "virtual_bus_one_thread_unfiltered_frames_per_s": round(best["one_thread_unfiltered"]),
+               "ratio": round(ratio, 2), "ratio_to_one_thread": round(best["pipeline"] / best["one_thread"], 2)}
+    return result("pipeline", figures, f"pipeline >= {TARGET_RATIO:g} x the virtual bus's send -> receive rate",
+                  ratio >= TARGET_RATIO, quick)
