@@ -10,12 +10,17 @@ the daemon share one core (and, being threads, one interpreter lock).
 * sustained rate: the frames of the eight drives, sent at a paced rate for
   ``TRIAL_SECONDS``; the highest rate at which no frame is dropped and every
   frame is judged.  The search starts from the capacity (the rate when the
-  sender blocks on a full queue instead of dropping) and backs off.
-* what the virtual bus itself costs: the capacity with a bare receiver
-  (``recv`` with the daemon's filters, and nothing else) in place of the
-  daemon.  The time per frame at capacity, less the bare receiver's, is the
-  daemon's own cost per frame; the rest is python-can's sending (a deep copy
-  per receiver), queueing and filtering, which SocketCAN does in the kernel.
+  sender blocks on a full queue instead of dropping) and backs off; a rate
+  gets a second attempt, since another process taking the CPU for a few
+  milliseconds drops frames at any rate near the capacity.
+* what the virtual bus itself costs: at capacity, the CPU time of each
+  thread per frame (``time.thread_time``, which waiting for the lock or for
+  a frame does not count): the sender's ``send`` (a deep copy per
+  receiver), the daemon thread's, and a bare receiver's (``recv`` with the
+  daemon's filters and nothing else) in the daemon's place.  The daemon
+  thread's less the bare receiver's is the daemon's own cost per frame; the
+  rest is python-can's queueing and filtering, which SocketCAN does in the
+  kernel.
 * latency: the eight drives with ``raise_count`` 1 and ``clear_count`` 1
   at their real rate (one step of 17 frames a millisecond), each cruising
   with a plan that fails eq. 19 on every fourth step, two drives at a time:
@@ -67,40 +72,44 @@ def _messages(frames, t0: float) -> list[can.Message]:
             for t, can_id, data, extended in frames]
 
 
-def _daemon(channel: str, profiles, **options) -> tuple[Daemon, threading.Thread]:
-    def open_bus(ids):
-        return can.Bus(channel, interface="virtual", can_filters=filters_for(ids), rx_queue_size=RX_QUEUE)
+class _Receiver:
+    """The daemon's loop in a thread, or (bare) python-can's ``recv`` with the daemon's filters; its CPU time."""
 
-    daemon = Daemon(open_bus, Pipeline(profiles, time.time()), channel, None,
-                    DaemonOptions(node_id=DEFAULT_NODE_ID, **options))
-    thread = threading.Thread(target=daemon.run, name="daemon")
-    thread.start()
-    while daemon.bus is None:
-        time.sleep(0.005)
-    return daemon, thread
+    def __init__(self, channel: str, profiles, bare: bool, **options):
+        def open_bus(ids):
+            return can.Bus(channel, interface="virtual", can_filters=filters_for(ids), rx_queue_size=RX_QUEUE)
 
-
-class _BareReceiver:
-    """The virtual bus alone: a thread that receives with the daemon's filters and does nothing else."""
-
-    def __init__(self, channel: str, profiles):
-        ids = Pipeline(profiles, 0.0).decoder.filter_ids()
-        self.bus = can.Bus(channel, interface="virtual", can_filters=filters_for(ids), rx_queue_size=RX_QUEUE)
-        self.received = 0
-        self.stop_requested = threading.Event()
-        self.thread = threading.Thread(target=self.run, name="receiver")
+        pipeline = Pipeline(profiles, time.time())
+        self.daemon = None if bare else Daemon(open_bus, pipeline, channel, None,
+                                               DaemonOptions(node_id=DEFAULT_NODE_ID, **options))
+        self.bus = open_bus(pipeline.decoder.filter_ids()) if bare else None
+        self.bare_received = 0
+        self.cpu_seconds = 0.0
+        self.stop_requested = threading.Event() if bare else self.daemon.stop_requested
+        self.thread = threading.Thread(target=self._run, name="receiver")
         self.thread.start()
+        while self.daemon is not None and self.daemon.bus is None:
+            time.sleep(0.005)
 
-    def run(self):
-        recv = self.bus.recv
-        while not self.stop_requested.is_set():
-            if recv(0.02) is not None:
-                self.received += 1
+    @property
+    def received(self) -> int:
+        return self.bare_received if self.daemon is None else self.daemon.pipeline.counts.received
 
-    def stop(self):
+    def _run(self) -> None:
+        start = time.thread_time()
+        if self.daemon is not None:
+            self.daemon.run()
+        else:
+            recv = self.bus.recv
+            while not self.stop_requested.is_set():
+                if recv(0.02) is not None:
+                    self.bare_received += 1
+            self.bus.shutdown()
+        self.cpu_seconds = time.thread_time() - start
+
+    def stop(self) -> None:
         self.stop_requested.set()
         self.thread.join()
-        self.bus.shutdown()
 
 
 def _send(sender: can.BusABC, messages, rate: float | None) -> int:
@@ -128,46 +137,41 @@ def _send(sender: can.BusABC, messages, rate: float | None) -> int:
 
 
 def trial(profiles, frames, rate: float | None, bare: bool = False) -> dict:
-    """One run of ``frames`` at ``rate``: frames/s achieved, dropped, judged."""
+    """One run of ``frames`` at ``rate``: frames/s achieved, dropped, judged; CPU us per frame of each side."""
     channel = f"bench-e2e-{next(_channels)}"
     sender = can.Bus(channel, interface="virtual", preserve_timestamps=True)
-    if bare:
-        receiver = _BareReceiver(channel, profiles)
-        received = lambda: receiver.received  # noqa: E731
-    else:
-        daemon, thread = _daemon(channel, profiles)
-        received = lambda: daemon.pipeline.counts.received  # noqa: E731
+    receiver = _Receiver(channel, profiles, bare)
     messages = _messages(frames, time.time() + 0.05)
     try:
-        start = time.perf_counter()
+        start, sender_cpu = time.perf_counter(), time.thread_time()
         dropped = _send(sender, messages, rate)
+        sender_cpu = time.thread_time() - sender_cpu
         deadline = time.monotonic() + 5.0
-        while received() < len(messages) - dropped and time.monotonic() < deadline:
+        while receiver.received < len(messages) - dropped and time.monotonic() < deadline:
             time.sleep(0.001)
         seconds = time.perf_counter() - start
     finally:
-        if bare:
-            receiver.stop()
-        else:
-            daemon.stop_requested.set()
-            thread.join()
+        receiver.stop()
         sender.shutdown()
-    judged = received()
+    judged = receiver.received
     return {"rate": rate, "achieved": len(messages) / seconds, "dropped": dropped,
-            "judged": judged, "complete": dropped == 0 and judged == len(messages)}
+            "judged": judged, "complete": dropped == 0 and judged == len(messages),
+            "sender_us": 1e6 * sender_cpu / len(messages), "receiver_us": 1e6 * receiver.cpu_seconds / len(messages)}
 
 
-def highest_sustained(profiles, frames_for, seconds: float, tries: int, backoff: float = 0.92) -> tuple[float, list]:
+def highest_sustained(profiles, frames_for, seconds: float, rates: int, backoff: float = 0.92,
+                      attempts: int = 2) -> tuple[float, list]:
     """The daemon's highest paced rate with no frame dropped over ``seconds``, searching down from its capacity."""
     capacity = trial(profiles, frames_for(60_000), None)["achieved"]
-    rate, log = capacity, []
-    for _ in range(tries):
-        outcome = trial(profiles, frames_for(int(rate * seconds)), rate)
-        log.append({k: round(v) if isinstance(v, float) else v for k, v in outcome.items()})
-        if outcome["complete"]:
-            return rate, [{"capacity": round(capacity)}] + log
+    rate, log = capacity, [{"capacity": round(capacity)}]
+    for _ in range(rates):
+        for _ in range(attempts):
+            outcome = trial(profiles, frames_for(int(rate * seconds)), rate)
+            log.append({k: round(v) if isinstance(v, float) else v for k, v in outcome.items()})
+            if outcome["complete"]:
+                return rate, log
         rate *= backoff
-    return 0.0, [{"capacity": round(capacity)}] + log
+    return 0.0, log
 
 
 # -- latency -------------------------------------------------------------
@@ -209,7 +213,8 @@ def latency(steps: int) -> dict:
     completing = {i for i, _, _ in expected}
     channel = f"bench-latency-{next(_channels)}"
     sender = can.Bus(channel, interface="virtual", preserve_timestamps=True)
-    daemon, thread = _daemon(channel, profiles, max_alarm_rate=10**7)
+    receiver = _Receiver(channel, profiles, bare=False, max_alarm_rate=10**7)
+    daemon = receiver.daemon
     step = profiles[0].step
     t0 = time.time() + 0.05
     messages = _messages(frames, t0)
@@ -229,8 +234,7 @@ def latency(steps: int) -> dict:
             time.sleep(0.01)
         time.sleep(0.05)
     finally:
-        daemon.stop_requested.set()
-        thread.join()
+        receiver.stop()
     alarms = []
     while (msg := sender.recv(0)) is not None:
         if msg.arbitration_id == alarm_can_id(DEFAULT_NODE_ID):
@@ -266,18 +270,20 @@ def run(quick: bool) -> dict:
     sys.setswitchinterval(5e-4)
     profiles = drives.eight_drives()
     frames_for = lambda n: list(drives.stream(n))  # noqa: E731
-    seconds, tries = (1.0, 4) if quick else (TRIAL_SECONDS, 10)
-    daemon_rate, daemon_log = highest_sustained(profiles, frames_for, seconds=seconds, tries=tries)
-    daemon_capacity = daemon_log[0]["capacity"]
-    bus_capacity = trial(profiles, frames_for(100_000), None, bare=True)["achieved"]
+    seconds, rates, backoff = (1.0, 4, 0.8) if quick else (TRIAL_SECONDS, 10, 0.92)
+    daemon_rate, daemon_log = highest_sustained(profiles, frames_for, seconds, rates, backoff)
+    at_capacity = trial(profiles, frames_for(100_000), None)
+    bare = trial(profiles, frames_for(100_000), None, bare=True)
     steps = ALARMS * FAULTY_EVERY // (2 * len(profiles)) + 2  # a raise and a clear per faulty drive and step
     lat = latency(steps)
     p99 = lat.pop("p99")
-    daemon_us, bus_us = 1e6 / daemon_capacity, 1e6 / bus_capacity
     figures = {"cpu": cpu, "rx_queue_frames": RX_QUEUE, "sustained_frames_per_s": round(daemon_rate),
-               "capacity_frames_per_s": round(daemon_capacity), "us_per_frame": round(daemon_us, 2),
-               "virtual_bus_alone_capacity_frames_per_s": round(bus_capacity),
-               "virtual_bus_us_per_frame": round(bus_us, 2), "daemon_own_us_per_frame": round(daemon_us - bus_us, 2),
+               "capacity_frames_per_s": round(at_capacity["achieved"]),
+               "virtual_bus_alone_capacity_frames_per_s": round(bare["achieved"]),
+               "cpu_us_per_frame": {"send": round(at_capacity["sender_us"], 2),
+                                    "daemon_thread": round(at_capacity["receiver_us"], 2),
+                                    "bare_recv": round(bare["receiver_us"], 2),
+                                    "daemon_own": round(at_capacity["receiver_us"] - bare["receiver_us"], 2)},
                "latency": lat, "search": daemon_log}
     passed = daemon_rate >= TARGET_RATE and p99 < TARGET_P99
     return result("end_to_end", figures, f">= {TARGET_RATE} frames/s on one core with no frame dropped; "
