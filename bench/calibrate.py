@@ -2,7 +2,8 @@
 
 1000 runs of 10 s at 1 ms of the x-axis example (the command's defaults),
 on the process pool the command uses (one worker per CPU).  With ``--quick``
-100 runs, and the time scaled to 10^7 steps.
+1000 runs of 1 s, and the time scaled to 10^7 steps: the same batches of
+runs, each batch simulated for a tenth of the steps.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ DURATION = 10.0
 
 def run(quick: bool) -> dict:
     profile = load_profile(SHIPPED_DRIVES / "x-axis.yaml")
-    runs = 100 if quick else 1000
+    runs = 1000
+    duration = DURATION / 10 if quick else DURATION
     workers = default_workers()
     done = [0]
 
@@ -29,11 +31,11 @@ def run(quick: bool) -> dict:
         done[0] = steps
 
     with Stopwatch() as watch:
-        calibration = calibrate(profile, runs=runs, duration=DURATION, run_batches=process_pool(workers),
+        calibration = calibrate(profile, runs=runs, duration=duration, run_batches=process_pool(workers),
                                 progress=progress)
     steps = done[0]
     per_1e7 = watch.seconds * STEPS / steps
-    figures = {"profile": profile.name, "runs": runs, "steps": steps, "workers": workers,
+    figures = {"profile": profile.name, "runs": runs, "run_seconds": duration, "steps": steps, "workers": workers,
                "seconds": round(watch.seconds, 2), "seconds_per_1e7_steps": round(per_1e7, 1),
                "steps_per_s": round(steps / watch.seconds), "gamma": calibration.gamma}
     return result("calibrate", figures, f"10^7 simulated steps in < {TARGET_SECONDS:g} s",
