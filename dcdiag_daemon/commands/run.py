@@ -198,7 +198,17 @@ def run_daemon(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_stop)
     signal.signal(signal.SIGINT, on_stop)
-    signal.signal(signal.SIGHUP, lambda signum, frame: daemon.reload_requested.set())
+    on_terminal = sys.stderr.isatty()
+
+    def on_hangup(signum, frame):
+        # SIGHUP is systemd's reload; but the daemon run by hand on a terminal that has
+        # closed (its window, its ssh session) must stop, not carry on unseen.
+        if on_terminal and not _terminal_alive():
+            on_stop(signum, frame)
+        else:
+            daemon.reload_requested.set()
+
+    signal.signal(signal.SIGHUP, on_hangup)
     duration = args.duration
     if args.demo and duration is None and not sys.stdout.isatty():
         duration = DEMO_DURATION
@@ -232,6 +242,15 @@ def run_daemon(args: argparse.Namespace) -> int:
     if machine is not None or duration is not None:
         print("\n".join(closing_summary(daemon, faults_seen, machine)))
     return EXIT_OK
+
+
+def _terminal_alive() -> bool:
+    """Whether this process still has its controlling terminal (gone after a hang-up)."""
+    try:
+        os.close(os.open("/dev/tty", os.O_RDWR | os.O_NOCTTY))
+        return True
+    except OSError:
+        return False
 
 
 def _demo_machine(profiles) -> demo.DemoMachine:
