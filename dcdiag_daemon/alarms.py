@@ -53,9 +53,16 @@ class _Alarm:
 
 class AlarmSender:
     def __init__(self, transmit: Callable[[int, bytes], None] | None, node_id: int, *,
-                 max_rate: int = DEFAULT_MAX_RATE, repeat_interval: float = DEFAULT_REPEAT_INTERVAL):
-        """``transmit(can_id, data)`` sends one frame; None means listen-only."""
+                 max_rate: int = DEFAULT_MAX_RATE, repeat_interval: float = DEFAULT_REPEAT_INTERVAL,
+                 clock: Callable[[], float] | None = None):
+        """``transmit(can_id, data)`` sends one frame; None means listen-only.
+
+        ``clock`` (the live daemon's; None in a replay, whose clock is the log's) stamps each
+        frame for the rate bound when its send has returned: the ``now`` a caller hands in was
+        read before the work of its batch (lines, the history's fsync) and may be late by it.
+        """
         self.transmit = transmit
+        self.clock = clock
         self.can_id = alarm_can_id(node_id)
         self.max_rate = max_rate
         self.repeat_interval = repeat_interval
@@ -101,8 +108,8 @@ class AlarmSender:
         return len(window) < self.max_rate
 
     def _send(self, alarm: _Alarm, now: float) -> None:
-        self._sent_times.append(now)  # an attempt spends budget whether or not the queue takes it
         if self.transmit is None:
+            self._sent_times.append(now)
             self.counts.suppressed_listen_only += 1
             return
         any_active = any(d == alarm.drive_id for d, _ in self._active)
@@ -121,6 +128,10 @@ class AlarmSender:
                 log.error("cannot send alarm frame %#x: %s (further errors counted, not logged)", self.can_id, err)
                 self._logged_error = True
             return
+        finally:
+            # an attempt spends budget whether or not the queue takes it; stamped once it is over,
+            # so that no max_rate + 1 frames fall within a second on the bus either
+            self._sent_times.append(now if self.clock is None else max(now, self.clock()))
         self._counter = (self._counter + 1) & 0xFF
         self.counts.sent += 1
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -18,8 +19,9 @@ from dataclasses import asdict, dataclass
 
 import can
 
-from .alarms import AlarmSender
+from .alarms import AlarmSender, BusUnavailable
 from .bus import error_frame_kinds, filters_for, transmitter
+from .core.decision import FaultKind, Transition
 from .core.diagnosis import FaultEvent
 from .pipeline import Drive, Pipeline
 from .status import EventLine, StatusTracker, summary_line
@@ -30,6 +32,12 @@ POLL = 0.02  # s: the longest the loop blocks in recv, so periodic work and sign
 PERIODIC = 0.01  # s between silence checks and alarm flushes
 SAMPLE = 0.25  # s between status samples (sparklines, rates)
 UNHEALTHY_AFTER = 100  # consecutive frames that raised: the receive path is broken
+BUS_DRIVE_ID = 0  # the DriveId of an alarm about the bus itself
+
+
+def _no_bus(can_id: int, data: bytes) -> None:
+    """The transmitter while the bus is being re-opened: an alarm due now is dropped, and counted."""
+    raise BusUnavailable("no bus: it is being re-opened")
 
 
 @dataclass
@@ -68,7 +76,7 @@ class Daemon:
         now = clock()
         self.status = StatusTracker(pipeline, bus_name, bitrate, now)
         self.sender = AlarmSender(None, options.node_id, max_rate=options.max_alarm_rate,
-                                  repeat_interval=options.alarm_repeat)
+                                  repeat_interval=options.alarm_repeat, clock=clock)
         self.bus: can.BusABC | None = None
         self.stop_requested = threading.Event()
         self.reload_requested = threading.Event()
@@ -78,6 +86,7 @@ class Daemon:
         self._next_open = now
         self._ready = False
         self._bus_time = now
+        self._bus_off = False
         self._next_periodic = self._next_sample = now
         self._next_summary = now + options.summary_interval
 
@@ -122,13 +131,28 @@ class Daemon:
     def _handle(self, msg: can.Message) -> None:
         if msg.is_error_frame:
             self.pipeline.on_error_frame()
-            for kind in error_frame_kinds(msg.arbitration_id):
+            kinds = error_frame_kinds(msg.arbitration_id)
+            for kind in kinds:
                 self.status.error_frames[kind] = self.status.error_frames.get(kind, 0) + 1
+            if "bus_off" in kinds and not self._bus_off:
+                self._bus_fault(Transition.RAISE, "bus-off: the controller has left the bus")
+            elif "restarted" in kinds and self._bus_off:
+                self._bus_fault(Transition.CLEAR, "the controller restarted after bus-off")
             return
+        if self._bus_off:
+            self._bus_fault(Transition.CLEAR, "frames flow again")
         events = self.pipeline.on_frame(msg.arbitration_id, msg.data, msg.timestamp,
                                         is_extended=msg.is_extended_id, is_remote=msg.is_remote_frame)
         if events:
             self._emit(events, self.clock())
+
+    def _bus_fault(self, transition: Transition, why: str) -> None:
+        """Fault 5 of the bus itself, with DriveId 0: raised on bus-off, cleared when it is back."""
+        now = self.clock()
+        self._bus_off = transition is Transition.RAISE
+        self.sender.submit(BUS_DRIVE_ID, FaultEvent(now, FaultKind.BUS, transition, math.nan), now)
+        priority, verb = (3, "RAISE") if self._bus_off else (5, "CLEAR")
+        self._line(now, priority, f"{verb} bus {self.status.bus} {FaultKind.BUS.label}: {why}")
 
     def _emit(self, events: list[tuple[Drive, FaultEvent]], now: float) -> None:
         for drive, event in events:
@@ -220,7 +244,7 @@ class Daemon:
 
     def _close(self) -> None:
         if self.bus is not None:
-            self.sender.transmit = None
+            self.sender.transmit = None if self.options.listen_only else _no_bus
             try:
                 self.bus.shutdown()
             except Exception as err:  # noqa: BLE001

@@ -73,9 +73,12 @@ class Pipeline:
         key = route_key(can_id, is_extended)
         entry = self._routes.get(key)
         if entry is None:
-            if key == SYNC_KEY and self._sync_assemblers and not is_remote:
-                for assembler in self._sync_assemblers:
-                    assembler.on_sync(timestamp)
+            if key == SYNC_KEY and self._sync_assemblers:
+                if is_remote:
+                    self.counts.remote += 1
+                else:
+                    for assembler in self._sync_assemblers:
+                        assembler.on_sync(timestamp)
             else:
                 self.counts.unknown += 1
             return []

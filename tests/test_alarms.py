@@ -99,3 +99,22 @@ def test_alarm_id_is_emcy_of_the_daemon_node(node):
     rec = Recorder()
     AlarmSender(rec, node_id=node).submit(1, raise_(), now=0.0)
     assert rec.frames[0][1] == 0x080 + node
+
+
+def test_the_rate_bound_counts_a_frame_when_its_send_returns():
+    # the caller's `now` was read before a slow batch (an fsync per event): 0.5 s late here
+    clock = {"t": 0.0}
+    sent = []
+
+    def slow(can_id, data):
+        clock["t"] += 0.05
+        sent.append(clock["t"])
+
+    sender = AlarmSender(slow, node_id=0x7E, max_rate=5, clock=lambda: clock["t"])
+    for drive in range(1, 11):
+        sender.submit(drive, raise_(), now=0.0)
+    for t in (0.6, 1.05, 1.3):
+        clock["t"] = max(clock["t"], t)
+        sender.flush(t)
+    # never 6 frames within one second on the bus's clock
+    assert all(b - a > 1.0 for a, b in zip(sent, sent[5:]))

@@ -54,3 +54,13 @@ def test_sigterm_stops_cleanly_within_a_second_with_plain_journal_lines(tmp_path
     out, err = p.communicate(timeout=10)
     assert time.monotonic() - started < 1.0
     assert p.returncode == 0
+
+
+def test_under_no_tui_every_line_has_a_priority_and_a_missing_bus_is_said_once(tmp_path):
+    # this machine's kernel has no CAN: opening socketcan fails at every retry
+    p = daemon("--bus", "vcan9", "--interface", "socketcan", "--profiles", str(DRIVES), "--no-tui",
+               "--state-dir", str(tmp_path), "--duration", "3")
+    out, err = p.communicate(timeout=30)
+    lines = err.strip().splitlines()
+    assert lines and all(line.startswith(("<3>", "<4>", "<5>", "<6>")) for line in lines), lines
+    assert sum("cannot open" in line for line in lines) == 1

@@ -190,3 +190,22 @@ def test_stop_request_from_another_thread_ends_the_loop_promptly():
     daemon.stop_requested.set()
     thread.join(timeout=1.0)
     assert not thread.is_alive() and bus.closed
+
+
+def test_alarms_due_while_the_bus_is_reopened_count_as_dropped_not_listen_only():
+    gone = can.CanOperationError("Failed to receive: No such device", errno.ENODEV)
+    daemon, lines, buses, clock = make_daemon([steps(1000.0, 40, 0.0, 100.0) + [gone], []])
+    daemon.run()  # the stall was raised; the bus vanished, was re-opened, and is closed at the end
+    daemon.sender.flush(clock.t + daemon.options.alarm_repeat)  # the repeat falls due with no bus
+    assert daemon.sender.counts.suppressed_listen_only == 0
+    assert daemon.sender.counts.dropped_bus_down == 1
+
+
+def test_bus_off_raises_the_bus_fault_and_frames_flowing_again_clear_it():
+    bus_off = can.Message(timestamp=1000.0, arbitration_id=0x040, is_error_frame=True, data=bytes(8))
+    daemon, lines, buses, clock = make_daemon([[bus_off, bus_off] + steps(1000.1, 2, 100.0, 100.0)])
+    daemon.run()
+    alarms = [DB.decode_message(m.arbitration_id, m.data) for m in buses[0].sent]
+    # drives/dcdiag.dbc: Fault 5 "bus"; DriveId 0 is the bus itself; raised once, then cleared
+    assert [(a["DriveId"], str(a["Fault"]), a["ErrorCode"]) for a in alarms] == [(0, "bus", 0xFF05), (0, "cleared", 0)]
+    assert any(line.startswith("RAISE bus test bus: bus-off") for line in lines)

@@ -123,3 +123,8 @@ def test_interrupt_breaks_continuity(pipeline):
     pipeline.interrupt()
     # after the gap the window starts afresh: 9 more failures do not raise (10 needed)
     assert play(pipeline, 9, speed=0.0, planned=100.0, t0=1.0) == []
+
+
+def test_a_remote_sync_is_counted_as_remote(pipeline):
+    pipeline.on_frame(0x080, b"", 0.0, is_remote=True)
+    assert pipeline.counts.remote == 1 and pipeline.counts.unknown == 0

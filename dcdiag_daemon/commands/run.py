@@ -116,8 +116,38 @@ def _open_status_server(args: argparse.Namespace, plain: bool) -> StatusServer |
         return None
 
 
+class _PriorityFormatter(logging.Formatter):
+    """Log records as the daemon's own lines: with a ``<N>`` syslog priority in plain mode."""
+
+    PRIORITIES = {logging.CRITICAL: 2, logging.ERROR: 3, logging.WARNING: 4, logging.INFO: 6, logging.DEBUG: 7}
+
+    def __init__(self, plain: bool):
+        super().__init__("%(name)s: %(message)s")
+        self.plain = plain
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = super().format(record)
+        if not self.plain:
+            return text
+        prefix = f"<{self.PRIORITIES.get(record.levelno, 6)}>"
+        return "\n".join(prefix + line for line in text.splitlines())  # a traceback too, line by line
+
+
+def _configure_logging(plain: bool) -> None:
+    """Records of the daemon's modules and of python-can go to stderr as the daemon's lines do.
+
+    The daemon is the program here, not a library, so it configures the root logger.
+    """
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_PriorityFormatter(plain))
+    logging.basicConfig(level=logging.WARNING, handlers=[handler], force=True)
+    # python-can logs every failed open at ERROR; the daemon says it once ("BUS ...: cannot open ...")
+    logging.getLogger("can.interfaces.socketcan").setLevel(logging.CRITICAL)
+
+
 def run_daemon(args: argparse.Namespace) -> int:
     plain = args.no_tui or under_journal() or not sys.stderr.isatty()
+    _configure_logging(plain)
     reporter = LineReporter(plain=plain)
     notifier = Notifier.from_environment()
     paths = args.profiles or [default_profiles()]

@@ -39,8 +39,9 @@ with Fault 4 between the plays, which the checks expect.  The judging itself
 (``unidentifiable`` and the other detectors) is compared with the reference,
 ``no_data`` is not: it follows the daemon's wall clock, not the frames.
 
-Three tests are marked xfail: daemon bugs this suite found (the report of
-issue 5 has the proposed fixes).
+Three tests were found failing by this suite and the daemon fixed: alarms
+due while the bus is re-opened counted as dropped, python-can's log records
+given a priority, and the alarm rate bound stamped after each send.
 """
 
 from __future__ import annotations
@@ -473,19 +474,12 @@ def _alarm_counts_while_gone(p):
     return {k: e[k] - b[k] for k in b}
 
 
-@pytest.mark.xfail(strict=True, reason="daemon bug: while the bus is re-opened, Daemon._close() leaves "
-                   "AlarmSender.transmit None, so alarms falling due count as suppressed_listen_only "
-                   "instead of dropped_bus_down (see the report of issue 5)")
 def test_alarms_due_while_the_bus_is_gone_count_as_dropped(run):
     gone = _alarm_counts_while_gone(phase(run, "link_delete"))
     assert gone["suppressed_listen_only"] == 0, gone      # the daemon is not --listen-only
     assert gone["dropped_bus_down"] >= 2, gone
 
 
-@pytest.mark.xfail(strict=True, reason="daemon bug: logging is not configured, so python-can's "
-                   "log.error('Could not access SocketCAN device ...') reaches stderr through logging's "
-                   "last-resort handler, without a <N> priority, at every re-open attempt (see the report "
-                   "of issue 5)")
 def test_every_stderr_line_has_a_priority_under_no_tui(run):
     """Under --no-tui (and journald) every line carries a ``<N>`` syslog priority, and a bus
     that stays away is reported once ("cannot open ...; retrying"), not at every retry."""
@@ -515,10 +509,10 @@ def test_kernel_filters_keep_unknown_ids_out_of_the_process(run):
     b, a, c = k["before"], k["after"], k["control_after"]
     assert a["frames"] == b["frames"]            # not one of the 1,500 frames reached the process
     assert a["frames"]["unknown"] == 0
-    # the control: a remote SYNC passes the kernel filter (RTR is not in the mask) and, not being
-    # a SYNC, is counted as unknown -- the counter is live and visible
+    # the control: a remote SYNC passes the kernel filter (RTR is not in the mask) and is
+    # counted as a remote frame -- the counters are live and visible
     assert c["frames"]["received"] == b["frames"]["received"] + 1
-    assert c["frames"]["unknown"] == 1
+    assert c["frames"]["remote"] == b["frames"]["remote"] + 1 and c["frames"]["unknown"] == 0
 
 
 # -- 5: a tiny transmit queue under an alarm storm -----------------------------
@@ -573,10 +567,6 @@ def _spans(ts):
     return [ts[i + MAX_ALARM_RATE] - ts[i] for i in range(len(ts) - MAX_ALARM_RATE)]
 
 
-@pytest.mark.xfail(strict=False, reason="daemon bug: AlarmSender's sliding window runs on the `now` its "
-                   "caller read before the batch (lines, history fsync), not on the send time, so 21 frames "
-                   "reach the bus within 0.98-0.998 s (every run so far; not strict: how much the clock lags "
-                   "depends on the machine) (see the report of issue 5)")
 def test_alarm_rate_bound_to_the_millisecond(run):
     """No 21 alarm frames within one second on candump's clock, to the microsecond."""
     s = phase(run, "alarm_storm")
