@@ -68,7 +68,7 @@ DRIVE_IDS = {0x080, 0x181, 0x281}  # SYNC, TPDO1 and TPDO2 of node 1
 MARKER_ID = 0x7FE  # guest_daemon's: a capture is ready once candump has recorded one
 MAX_ALARM_RATE = 20  # the daemon's default --max-alarm-rate
 
-CLEARED, UNIDENTIFIABLE, NO_DATA = 0, 1, 4
+CLEARED, UNIDENTIFIABLE, NO_DATA, BUS = 0, 1, 4, 5
 CANDUMP_L = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-F]{3}|[0-9A-F]{8})(#|##)(R|[0-9A-F]*)(?: [RT])?$")
 
 # The drive logs: name -> simulate arguments; all x-axis, one drive, 1 ms steps.
@@ -430,8 +430,11 @@ def test_odd_frames_are_counted_without_crash_or_alarm(run):
     assert a["errors"] == 0 and o["alive"]
     assert o["summary"], "no periodic summary line with the malformed count"
     assert f"; {a['frames']['malformed']} malformed; " in o["summary"][1], o["summary"]
-    # no alarm but the 5 s repeat of the "no data" that is active since the last log
-    assert set(faults(alarms_of(run, b, a))) <= {NO_DATA}
+    # no alarm but the 5 s repeat of the "no data" that is active since the last log, and the
+    # bus-off error frame's own fault 5 (DriveId 0), cleared as soon as frames flow again
+    odd = alarms_of(run, b, a)
+    assert set(faults(a_ for a_ in odd if a_["DriveId"] != 0)) <= {NO_DATA}
+    assert [a_["Fault"] for a_ in odd if a_["DriveId"] == 0] in ([BUS, CLEARED], [BUS])
     assert transitions(lines_in(run, "d1", "odd_frames"), no_data=True) == []
     assert not any("ERROR" in x for x in lines_in(run, "d1", "odd_frames"))
 
