@@ -1,4 +1,4 @@
-"""Replay (``commands.replay.Replay`` fed from ``can.LogReader``) against LogReader's bare iteration.
+"""Replay (``commands.replay``, as the command reads the file) against LogReader's bare iteration.
 
 The candump log holds the eight drives' frames (``drives.stream``), written
 once with python-can's own writer into the cache.  Both passes read the same
@@ -11,7 +11,7 @@ from __future__ import annotations
 import can
 
 from dcdiag_daemon.codec import DEFAULT_NODE_ID
-from dcdiag_daemon.commands.replay import Replay
+from dcdiag_daemon.commands.replay import Replay, replay_file
 
 from . import drives
 from .common import Stopwatch, rate, result
@@ -42,10 +42,10 @@ def bare(path) -> tuple[int, float]:
 
 
 def replay(path, profiles) -> tuple[int, float, Replay]:
+    """What ``dcdiag-daemon replay`` does with the file."""
     r = Replay(profiles, DEFAULT_NODE_ID)
     with Stopwatch() as watch:
-        for msg in can.LogReader(str(path)):
-            r.feed(msg)
+        replay_file(r, str(path))
     return r.frames, watch.seconds, r
 
 

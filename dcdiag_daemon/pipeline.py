@@ -66,7 +66,7 @@ class Pipeline:
             out.append((drive, drive.assembler.on_part, part, drive.diagnosis.observe))
         return out
 
-    def on_frame(self, can_id: int, data: bytes, timestamp: float, *, is_extended: bool = False,
+    def on_frame(self, can_id: int, data: bytes, timestamp: float, is_extended: bool = False,
                  is_remote: bool = False) -> list[tuple[Drive, FaultEvent]]:
         """One received data or remote frame; error frames go to ``on_error_frame``."""
         self.counts.received += 1

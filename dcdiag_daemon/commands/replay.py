@@ -19,6 +19,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL, AlarmSender
 from ..bus import error_frame_kinds
+from ..candump import CandumpError, read_candump
 from ..codec import DEFAULT_NODE_ID
 from ..core.decision import Transition
 from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
@@ -57,23 +58,32 @@ class Replay:
         self.faults: list[list[dict]] = [[] for _ in profiles]
         self.first = self.last = math.nan
         self.error_frames: dict[str, int] = {}
-        self.frames = 0
         self._next_periodic = -math.inf
 
+    @property
+    def frames(self) -> int:
+        return self.pipeline.counts.received if self.pipeline else 0
+
     def feed(self, msg: can.Message) -> None:
-        t = msg.timestamp
+        """One frame as python-can reads it."""
+        self.feed_frame(msg.timestamp, msg.arbitration_id, msg.data, msg.is_extended_id, msg.is_remote_frame,
+                        msg.is_error_frame)
+
+    def feed_frame(self, t: float, can_id: int, data: bytes, is_extended: bool, is_remote: bool,
+                   is_error: bool) -> None:
+        """One frame as ``candump.read_candump`` yields it."""
         if self.pipeline is None:
             self.pipeline = Pipeline(self.profiles, t)
             self.first = t
         self.last = t
-        self.frames += 1
-        if msg.is_error_frame:
+        if is_error:
             self.pipeline.on_error_frame()
-            for kind in error_frame_kinds(msg.arbitration_id):
+            for kind in error_frame_kinds(can_id):
                 self.error_frames[kind] = self.error_frames.get(kind, 0) + 1
         else:
-            self._emit(self.pipeline.on_frame(msg.arbitration_id, msg.data, t, is_extended=msg.is_extended_id,
-                                              is_remote=msg.is_remote_frame), t)
+            events = self.pipeline.on_frame(can_id, data, t, is_extended, is_remote)
+            if events:
+                self._emit(events, t)
         if t >= self._next_periodic:
             self._next_periodic = t + PERIODIC
             self._emit(self.pipeline.check_silence(t), t)
@@ -140,6 +150,9 @@ def _do_replay(args: argparse.Namespace) -> int:
         with (can.Logger(args.output) if args.output else nullcontext()) as writer:
             replay = Replay(profiles, args.node_id, _writer_transmit(writer, lambda: replay.last) if writer else None)
             _run(replay, args.file)
+    except CandumpError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_FAILURE
     except (OSError, ValueError, can.CanError) as err:
         print(f"error: {args.file}: {err}", file=sys.stderr)
         return EXIT_FAILURE
@@ -158,16 +171,28 @@ def _writer_transmit(writer, clock):
     return transmit
 
 
+def replay_file(replay: Replay, path: str, every: int = 0, progress=None) -> None:
+    """Feed every frame of ``path``: candump .log by our own reader, other formats by python-can's."""
+    if path.endswith(".log"):
+        feed, frames = replay.feed_frame, read_candump(path)
+        for n, frame in enumerate(frames, 1):
+            feed(*frame)
+            if every and n % every == 0:
+                progress(n)
+    else:
+        for n, msg in enumerate(can.LogReader(path), 1):
+            replay.feed(msg)
+            if every and n % every == 0:
+                progress(n)
+
+
 def _run(replay: Replay, path: str) -> None:
     show = sys.stderr.isatty()
     progress = Progress(TextColumn("replaying"), BarColumn(), TextColumn("{task.completed:,.0f} frames"),
                         TimeElapsedColumn(), transient=True, disable=not show)
     with progress:
         task = progress.add_task("replay", total=None)
-        for n, msg in enumerate(can.LogReader(path), 1):
-            replay.feed(msg)
-            if show and n % 20_000 == 0:
-                progress.update(task, completed=n)
+        replay_file(replay, path, 20_000 if show else 0, lambda n: progress.update(task, completed=n))
 
 
 def summary_lines(report: dict) -> list[str]:

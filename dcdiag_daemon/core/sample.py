@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 ROLES = ("current", "speed", "position", "planned_speed", "voltage")
 """The measurements of a step; ``voltage`` is optional in a layout."""
 
 
-@dataclass(frozen=True, slots=True)
-class Sample:
+class Sample(NamedTuple):
     """I, omega^(k), phi, omega*(k+1), U of step k, measured at ``time`` (s).
+
+    A named tuple, not a dataclass: one is made per step of every drive, and a
+    tuple is the cheapest immutable record Python makes.
 
     ``voltage`` is nan where the layout carries none.  ``continuous`` is False
     when the step does not follow the previous one within 1.5 steps: whatever
