@@ -20,7 +20,7 @@ from .core.faults import Fault
 from .core.profile import DriveProfile
 from .core.simulator import DriveSimulator
 from .core.trajectory import preset
-from .simulation import ROLES, FrameEncoder, common_step, SimulatedDrive
+from .simulation import FrameEncoder, SimulatedDrive, common_step
 
 CHANNEL = "dcdiag-demo"
 FAULTY_AXIS = 1  # the second profile
@@ -58,10 +58,7 @@ class DemoMachine:
             steps = int(round(cycles * cycle.duration / self.step))
             telemetry = DriveSimulator(profile, cycle.repeat(cycles), faults=faults, seed=self.seed + index,
                                        substeps=SUBSTEPS).run(steps)
-            columns = {r: (telemetry.planned_speed if r == "planned_speed" else getattr(telemetry, r)[0]).tolist()
-                       for r in ROLES}
-            encoder = FrameEncoder(profile)
-            self.loops.append([encoder.encode({r: columns[r][k] for r in ROLES}) for k in range(steps)])
+            self.loops.append(FrameEncoder(profile).encode_run(telemetry))
 
     def play(self, bus: can.BusABC, stop: threading.Event) -> None:
         """Send step after step in real time until ``stop``; a late step is sent at once, never skipped.

@@ -40,6 +40,12 @@ class FrameEncoder:
             message = db.get_message_by_name(name)
             self.messages.append((message.frame_id + layout.id_offset, message, signals, message.is_extended_frame))
 
+    def encode_run(self, telemetry) -> list[list[tuple[int, bytes, bool]]]:
+        """The frames of every step of a single run's ``Telemetry`` (``DriveSimulator.run``)."""
+        columns = {r: (telemetry.planned_speed if r == "planned_speed" else getattr(telemetry, r)[0]).tolist()
+                   for r in ROLES}
+        return [self.encode({r: columns[r][k] for r in ROLES}) for k in range(len(telemetry.time))]
+
     def encode(self, values: dict[str, float]) -> list[tuple[int, bytes, bool]]:
         """(can_id, data, is_extended) of each frame of one step."""
         frames = []
@@ -106,11 +112,8 @@ class FrameSource:
 
     def chunk(self, n_steps: int) -> list[Frame]:
         """The frames of the next ``n_steps`` steps, in bus order."""
-        columns = []
-        for simulator in self.simulators:
-            t = simulator.run(n_steps)
-            columns.append({r: (t.planned_speed if r == "planned_speed" else getattr(t, r)[0]).tolist()
-                            for r in ROLES})
+        per_drive = [encoder.encode_run(simulator.run(n_steps))
+                     for encoder, simulator in zip(self.encoders, self.simulators)]
         out: list[Frame] = []
         for k in range(n_steps):
             t = self.t0 + (self.steps_done + k) * self.step
@@ -118,8 +121,8 @@ class FrameSource:
             if self.sync:
                 out.append((t, SYNC_ID, b"", False))
                 n += 1
-            for encoder, column in zip(self.encoders, columns):
-                for can_id, data, extended in encoder.encode({r: column[r][k] for r in ROLES}):
+            for steps in per_drive:
+                for can_id, data, extended in steps[k]:
                     out.append((t + n * FRAME_SPACING, can_id, data, extended))
                     n += 1
         self.steps_done += n_steps

@@ -22,12 +22,12 @@ from ..bus import error_frame_kinds
 from ..candump import CandumpError, read_candump
 from ..codec import DEFAULT_NODE_ID
 from ..core.decision import Transition
+from . import LOG_CHANNEL, check_log_suffix
 from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
 from ..pipeline import Pipeline
 from ..profiles import ProfileError, load_profiles
 from ..status import describe_event
 
-LOG_SUFFIXES = (".log", ".asc", ".blf")
 PERIODIC = 0.01  # s of log time between silence checks and alarm flushes, as live
 
 
@@ -139,10 +139,9 @@ def _do_replay(args: argparse.Namespace) -> int:
         profiles = load_profiles(args.profiles)
         if not Path(args.file).is_file():
             raise ValueError(f"{args.file}: no such file")
-        if not args.file.endswith(LOG_SUFFIXES):
-            raise ValueError(f"{args.file}: expected a log ending in {', '.join(LOG_SUFFIXES)}")
-        if args.output and not args.output.endswith(LOG_SUFFIXES):
-            raise ValueError(f"--output {args.output}: expected a file ending in {', '.join(LOG_SUFFIXES)}")
+        check_log_suffix(args.file, "log")
+        if args.output:
+            check_log_suffix(args.output, "--output")
     except (ProfileError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_CONFIG
@@ -166,7 +165,7 @@ def _do_replay(args: argparse.Namespace) -> int:
 def _writer_transmit(writer, clock):
     def transmit(can_id: int, data: bytes) -> None:
         writer.on_message_received(can.Message(timestamp=clock(), arbitration_id=can_id, data=data,
-                                               is_extended_id=False, channel="vcan0"))
+                                               is_extended_id=False, channel=LOG_CHANNEL))
 
     return transmit
 

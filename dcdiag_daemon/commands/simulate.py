@@ -13,12 +13,11 @@ import can
 from ..bus import BusConfigError, open_bus, resolve_settings
 from ..core.faults import CATALOGUE, FaultSpecError, parse_fault
 from ..core.trajectory import PRESETS
+from . import LOG_CHANNEL, check_log_suffix
 from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
 from ..profiles import ProfileError, load_profiles
 from ..simulation import SimulatedDrive, frames
 
-LOG_SUFFIXES = (".log", ".asc", ".blf")
-DEFAULT_CHANNEL = "vcan0"  # the channel named in a written log, as candump names it
 
 
 def add_subparser(subparsers) -> None:
@@ -64,8 +63,8 @@ def _do_simulate(args: argparse.Namespace) -> int:
         profiles = load_profiles(args.profiles)
         faults = parse_faults(args.fault, [p.name for p in profiles])
         drives = [SimulatedDrive(p, tuple(faults[p.name]), args.trajectory) for p in profiles]
-        if args.output and not args.output.endswith(LOG_SUFFIXES):
-            raise ValueError(f"--output {args.output}: expected a file ending in {', '.join(LOG_SUFFIXES)}")
+        if args.output:
+            check_log_suffix(args.output, "--output")
         if args.duration <= 0:
             raise ValueError(f"--duration must be positive, got {args.duration:g}")
         settings = resolve_settings(args.bus, args.interface, None) if args.bus else None
@@ -89,7 +88,7 @@ def _to_file(drives, args) -> int:
     count = 0
     with can.Logger(args.output) as writer:
         for t, can_id, data, extended in frames(drives, args.duration, args.seed):
-            writer.on_message_received(_message(t, can_id, data, extended, DEFAULT_CHANNEL))
+            writer.on_message_received(_message(t, can_id, data, extended, LOG_CHANNEL))
             count += 1
     print(f"wrote {count} frames, {args.duration:g} s of {len(drives)} drives, to {args.output}")
     return EXIT_OK

@@ -319,14 +319,6 @@ def effective_ratio(criterion: Criterion, value):
     return 2.0 - t * m.kfr / m.J - (det - coupling) / (1.0 - t * m.R / m.L)
 
 
-def value_at_ratio(criterion: Criterion, ratio):
-    """The eq. 19 value of the nominal model at omega*(k+1)/omega^(k) = ratio."""
-    m, t = criterion.motor, criterion.step
-    det = (1.0 - t * m.R / m.L) * (2.0 - t * m.kfr / m.J - np.asarray(ratio, dtype=float)) + \
-        t * t * m.kE * m.kM / (m.L * m.J)
-    return det**3 * criterion.det_c
-
-
 # ---------------------------------------------------------------------------
 # Simulating batches (one worker task each)
 
