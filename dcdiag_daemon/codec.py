@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import cantools
 
@@ -25,6 +26,8 @@ from .profiles import ProfileError
 SYNC_ID = 0x080  # CANopen SYNC
 EMCY_BASE = 0x080  # CANopen EMCY: 0x080 + node id
 EXTENDED = 1 << 31  # route key bit of 29-bit frames
+
+Payload = bytes | bytearray  # python-can's Message.data is a bytearray, a log reader's frames bytes
 
 SHIPPED_DRIVES = Path(__file__).parent / "drives"
 SHIPPED_DBC = SHIPPED_DRIVES / "dcdiag.dbc"
@@ -67,7 +70,7 @@ class Route:
     message: str
     length: int
     targets: tuple[Target, ...]
-    unpack: Callable[[bytes], Sequence[float]]
+    unpack: Callable[[Payload], Sequence[float]]
     scaling: tuple[tuple[int, float, float], ...] | None
     checked: bool
 
@@ -77,7 +80,7 @@ class Route:
 
 
 @lru_cache(maxsize=None)
-def load_dbc(path: str) -> cantools.database.Database:
+def load_dbc(path: str) -> Any:
     return cantools.database.load_file(path)
 
 
@@ -86,7 +89,7 @@ _INT_FORMATS = {(8, True): "b", (8, False): "B", (16, True): "h", (16, False): "
 _FLOAT_FORMATS = {32: "f", 64: "d"}
 
 
-def _byte_layout(signal) -> tuple[int, str, str] | None:
+def _byte_layout(signal: Any) -> tuple[int, str, str] | None:
     """(byte offset, struct code, byte order) of a byte-aligned signal, else None."""
     if signal.multiplexer_ids or signal.is_multiplexer:
         return None
@@ -100,11 +103,12 @@ def _byte_layout(signal) -> tuple[int, str, str] | None:
     return None
 
 
-def _compile(message, signals) -> tuple[Callable[[bytes], Sequence[float]], tuple | None, bool]:
+def _compile(message: Any, signals: list[Any]) -> tuple[Callable[[Payload], Sequence[float]], tuple | None, bool]:
     """(unpack, scaling, checked) of a ``Route``: one struct for all ``signals`` when they allow it, else cantools."""
-    layouts = [_byte_layout(s) for s in signals]
-    orders = {layout[2] for layout in layouts if layout}
-    if all(layouts) and len(orders) == 1:
+    found = [_byte_layout(s) for s in signals]
+    layouts = [layout for layout in found if layout is not None]
+    orders = {layout[2] for layout in layouts}
+    if len(layouts) == len(signals) and len(orders) == 1:
         fields, pos = [], 0
         order = sorted(range(len(signals)), key=lambda i: layouts[i][0])
         for i in order:
@@ -122,7 +126,7 @@ def _compile(message, signals) -> tuple[Callable[[bytes], Sequence[float]], tupl
             return unpacker.unpack_from, scaling, checked
     names = [s.name for s in signals]
 
-    def unpack_cantools(data: bytes) -> list[float]:
+    def unpack_cantools(data: Payload) -> list[float]:
         decoded = message.decode(data, decode_choices=False, scaling=True)
         return [float(decoded[n]) for n in names]
 
@@ -148,13 +152,13 @@ class FrameDecoder:
     """Routes for every frame id the profiles name, validated against their DBC files."""
 
     def __init__(self, profiles: Sequence[DriveProfile]):
-        wanted: dict[int, tuple[object, list[Target], list]] = {}
+        wanted: dict[int, tuple[Any, list[Target], list[Any]]] = {}
         self.sync_drives = tuple(i for i, p in enumerate(profiles) if p.frames and p.frames.sync)
         for index, profile in enumerate(profiles):
             layout = profile.frames
             if layout is None:
                 raise ProfileError(profile.source, "frames", "is required to judge a drive on a bus")
-            db = self._database(profile)
+            db = self._database(profile.source, layout.dbc)
             for role, ref in layout.roles().items():
                 key_name = f"frames.{role}"
                 try:
@@ -183,11 +187,11 @@ class FrameDecoder:
             self.routes[key] = Route(message.name, message.length, tuple(targets), *_compile(message, signals))
 
     @staticmethod
-    def _database(profile: DriveProfile):
+    def _database(source: str, dbc: str) -> Any:
         try:
-            return load_dbc(profile.frames.dbc)
+            return load_dbc(dbc)
         except Exception as err:  # cantools raises several kinds for a bad file
-            raise ProfileError(profile.source, "frames.dbc", f"cannot load {profile.frames.dbc}: {err}") from None
+            raise ProfileError(source, "frames.dbc", f"cannot load {dbc}: {err}") from None
 
     def filter_ids(self) -> list[tuple[int, bool]]:
         """(can_id, is_extended) of every frame to receive, SYNC included where used."""
@@ -196,14 +200,14 @@ class FrameDecoder:
             ids.append((SYNC_ID, False))
         return sorted(ids)
 
-    def decode(self, route: Route, data: bytes) -> Sequence[float]:
+    def decode(self, route: Route, data: Payload) -> list[float]:
         """The values of ``route``'s targets in ``data``; MalformedFrame if they cannot be."""
         if len(data) != route.length:
             raise MalformedFrame("length", f"{route.message}: {len(data)} bytes, expected {route.length}")
+        raw = route.unpack(data)
         if route.scaling is None:
-            values = route.unpack(data)
+            values = list(raw)
         else:
-            raw = route.unpack(data)
             values = []
             for field, scale, offset in route.scaling:  # a loop: on CPython 3.11 cheaper than a comprehension
                 values.append(raw[field] * scale + offset)

@@ -11,8 +11,8 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from .codec import SYNC_ID, FrameDecoder, MalformedFrame, route_key
-from .core.assembly import StepAssembler
+from .codec import SYNC_ID, FrameDecoder, MalformedFrame, Payload, Route, route_key
+from .core.assembly import Part, StepAssembler
 from .core.diagnosis import DEFAULT_STARTUP_GRACE, DriveDiagnosis, FaultEvent
 from .core.profile import DriveProfile
 
@@ -43,30 +43,32 @@ class FrameCounts:
 class Pipeline:
     def __init__(self, profiles: Sequence[DriveProfile], start_time: float,
                  startup_grace: float = DEFAULT_STARTUP_GRACE):
-        self.decoder = FrameDecoder(profiles)
-        self.drives = [
-            Drive(p, StepAssembler(p.frames.roles(), p.step, p.frames.sync),
-                  DriveDiagnosis(p, start_time, startup_grace=startup_grace))
-            for p in profiles
-        ]
+        self.decoder = FrameDecoder(profiles)  # refuses a profile without a frame layout
+        self.drives = [self._drive(p, start_time, startup_grace) for p in profiles]
         self.counts = FrameCounts()
-        # per frame id, its route and, per drive it feeds (in the drives' order), what on_frame calls
+        # per frame id, its route and, per drive it feeds (in the drives' order), that drive's part of the frame
         self._routes = {key: (route, self._deliveries(route)) for key, route in self.decoder.routes.items()}
         self._sync_assemblers = [self.drives[i].assembler for i in self.decoder.sync_drives]
 
-    def _deliveries(self, route) -> list[tuple]:
-        """(drive, its assembler's on_part, the part of the frame, its diagnosis' observe) per drive of ``route``."""
+    @staticmethod
+    def _drive(profile: DriveProfile, start_time: float, startup_grace: float) -> Drive:
+        layout = profile.frames
+        assert layout is not None  # FrameDecoder refused it
+        return Drive(profile, StepAssembler(layout.roles(), profile.step, layout.sync),
+                     DriveDiagnosis(profile, start_time, startup_grace=startup_grace))
+
+    def _deliveries(self, route: Route) -> list[tuple[Drive, Part]]:
+        """(drive, its part of the frame) per drive of ``route``."""
         indices: dict[int, list[int]] = {}
         for index, target in enumerate(route.targets):
             indices.setdefault(target.drive, []).append(index)
         out = []
         for d, mine in indices.items():
             drive = self.drives[d]
-            part = drive.assembler.part([route.targets[i].role for i in mine], mine)
-            out.append((drive, drive.assembler.on_part, part, drive.diagnosis.observe))
+            out.append((drive, drive.assembler.part([route.targets[i].role for i in mine], mine)))
         return out
 
-    def on_frame(self, can_id: int, data: bytes, timestamp: float, is_extended: bool = False,
+    def on_frame(self, can_id: int, data: Payload, timestamp: float, is_extended: bool = False,
                  is_remote: bool = False) -> list[tuple[Drive, FaultEvent]]:
         """One received data or remote frame; error frames go to ``on_error_frame``."""
         self.counts.received += 1
@@ -90,14 +92,14 @@ class Pipeline:
             values = self.decoder.decode(route, data)
         except MalformedFrame as err:
             self.counts.malformed += 1
-            for drive in {t.drive for t in route.targets}:
-                self.drives[drive].malformed[err.kind] += 1
+            for index in {t.drive for t in route.targets}:
+                self.drives[index].malformed[err.kind] += 1
             return []
         events = []
-        for drive, on_part, part, observe in deliveries:
-            sample = on_part(part, values, timestamp)
+        for drive, part in deliveries:
+            sample = drive.assembler.on_part(part, values, timestamp)
             if sample is not None:
-                for event in observe(sample):
+                for event in drive.diagnosis.observe(sample):
                     events.append((drive, event))
         return events
 

@@ -110,16 +110,23 @@ def test_stall_raises_an_alarm_frame_that_cantools_decodes():
 
 def test_exception_in_the_pipeline_is_counted_logged_once_and_the_next_frame_processed(monkeypatch, caplog):
     daemon, lines, buses, clock = make_daemon([steps(1000.0, 40, 0.0, 100.0)])
-    real = daemon.pipeline.on_frame
-    calls = {"n": 0}
 
-    def flaky(*args, **kw):
-        calls["n"] += 1
-        if calls["n"] in (5, 6, 7):
-            raise RuntimeError("injected")
-        return real(*args, **kw)
+    class FlakyPipeline:
+        """The daemon's pipeline, but for frames 5-7, which raise."""
 
-    monkeypatch.setattr(daemon.pipeline, "on_frame", flaky)
+        def __init__(self, real):
+            self.real, self.calls = real, 0
+
+        def __getattr__(self, name):
+            return getattr(self.real, name)
+
+        def on_frame(self, *args, **kw):
+            self.calls += 1
+            if self.calls in (5, 6, 7):
+                raise RuntimeError("injected")
+            return self.real.on_frame(*args, **kw)
+
+    monkeypatch.setattr(daemon, "pipeline", FlakyPipeline(daemon.pipeline))
     daemon.run()
     assert daemon.status.errors == 3
     assert sum("injected" in r.getMessage() for r in caplog.records) == 1

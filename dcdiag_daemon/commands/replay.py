@@ -12,6 +12,7 @@ import json
 import math
 import sys
 from contextlib import nullcontext
+from dataclasses import asdict
 from pathlib import Path
 
 import can
@@ -121,10 +122,10 @@ class Replay:
                 "gamma": profile.gamma,
                 "faults": self.faults[index],
             })
-        counts = vars(self.pipeline.counts) if self.pipeline else {}
+        counts = asdict(self.pipeline.counts) if self.pipeline else {}
         return {"first_frame": _json_number(self.first), "last_frame": _json_number(self.last),
                 "frames": dict(counts), "error_frames": self.error_frames,
-                "alarms": vars(self.sender.counts), "drives": drives}
+                "alarms": asdict(self.sender.counts), "drives": drives}
 
 
 def _json_number(value: float):

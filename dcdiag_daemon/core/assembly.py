@@ -45,7 +45,8 @@ class StepAssembler:
         self._gap = _GAP_STEPS * step
         self._values = [math.nan] * len(ROLES)  # by slot; a role the layout lacks (voltage) stays nan
         self._arrived = 0  # bits of the roles of the open step that have arrived
-        self._opened: float | None = None  # when the open step began; None = no step open
+        self._open = False  # a step is open
+        self._opened = math.nan  # when the open step began
         self._emitted = False  # the open (SYNC) step was already emitted
         self._last_time = -math.inf
         self.duplicates = 0
@@ -62,23 +63,24 @@ class StepAssembler:
     def reset(self) -> None:
         """Drop the open step and continuity (after the bus was down)."""
         self._arrived = 0
-        self._opened = None
+        self._open = False
         self._emitted = False
         self._last_time = -math.inf
 
     def on_sync(self, timestamp: float) -> None:
         """A SYNC frame: close the open step, open the next."""
-        if self._opened is not None and not self._emitted:
+        if self._open and not self._emitted:
             self.incomplete += 1
         self._arrived = 0
+        self._open = True
         self._opened = timestamp
         self._emitted = False
 
     def on_value(self, role: str, value: float, timestamp: float) -> Sample | None:
         """One decoded measurement; returns the sample it completes, if any."""
-        return self.on_part(self.part((role,)), (value,), timestamp)
+        return self.on_part(self.part((role,)), [value], timestamp)
 
-    def on_part(self, part: Part, values: Sequence[float], timestamp: float) -> Sample | None:
+    def on_part(self, part: Part, values: list[float], timestamp: float) -> Sample | None:
         """The values of one frame's roles; returns the sample they complete, if any.
 
         Counts as ``on_value`` of each role in turn would: a frame's roles
@@ -86,14 +88,15 @@ class StepAssembler:
         """
         mask, slots = part
         if self.sync:
-            if self._opened is None:
+            if not self._open:
                 self.unsynchronised += len(slots)
                 return None
             if self._emitted:
                 self.duplicates += len(slots)
                 return None
             self.duplicates += (self._arrived & mask).bit_count()
-        elif self._opened is None:
+        elif not self._open:
+            self._open = True
             self._opened = timestamp
         elif timestamp - self._opened > self._half_step:
             # the open step is stale: its missing roles are not coming
@@ -111,12 +114,12 @@ class StepAssembler:
         return self._emit()
 
     def _emit(self) -> Sample:
-        time = self._opened
-        sample = Sample(time, *self._values, continuous=time - self._last_time <= self._gap)
+        time, values = self._opened, self._values
+        sample = Sample(time, values[0], values[1], values[2], values[3], values[4], time - self._last_time <= self._gap)
         self._last_time = time
         if self.sync:
             self._emitted = True
         else:
             self._arrived = 0
-            self._opened = None
+            self._open = False
         return sample

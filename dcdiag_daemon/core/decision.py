@@ -11,8 +11,6 @@ raised until the drive shows, by moving, that it is well again.
 from __future__ import annotations
 
 import math
-from collections import deque
-from dataclasses import dataclass
 from enum import Enum, IntEnum
 
 from .profile import DecisionSettings
@@ -38,51 +36,65 @@ class Transition(Enum):
     CLEAR = "clear"
 
 
-@dataclass(slots=True)
 class Judgement:
     """One detector's word on one step: ``passed`` is None where it could not judge.
 
-    Not frozen, though nothing changes one: every detector makes one a step,
-    and a frozen dataclass sets each field through ``object.__setattr__``,
-    which takes four times as long.
+    A plain class, as ``Sample`` is and for the same reason: every detector
+    makes one a step.
     """
 
-    passed: bool | None
-    value: float
-    reason: str = ""
+    def __init__(self, passed: bool | None, value: float, reason: str = ""):
+        self.passed = passed
+        self.value = value
+        self.reason = reason
+
+    def __repr__(self) -> str:
+        return f"Judgement(passed={self.passed!r}, value={self.value!r}, reason={self.reason!r})"
 
 
 class Debouncer:
-    """m-of-n raise, n-in-a-row clear; keeps the window's minimum value (eq. 19's min)."""
+    """m-of-n raise, n-in-a-row clear; keeps the window's minimum value (eq. 19's min).
+
+    The window is a ring of the last ``window`` judged steps (failed, value),
+    overwritten in place: nothing is allocated per step.
+    """
 
     def __init__(self, settings: DecisionSettings):
         self.settings = settings
         self.active = False
-        self._window: deque[Judgement] = deque(maxlen=settings.window)  # the judged steps, oldest first
-        self._size, self._raise_count, self._clear_count = settings.window, settings.raise_count, settings.clear_count
+        self._size: int = settings.window
+        self._raise_count: int = settings.raise_count
+        self._clear_count: int = settings.clear_count
+        self._failed: list[bool] = [False] * self._size
+        self._values: list[float] = [math.nan] * self._size
+        self._next = 0  # the ring's slot for the next judged step: the oldest once the ring is full
+        self._filled = 0
         self._failures = 0
         self._passes_in_a_row = 0
 
     def reset(self) -> None:
         """Forget the window (after a gap); an active fault stays active."""
-        self._window.clear()
-        self._failures = 0
-        self._passes_in_a_row = 0
+        self._next = self._filled = self._failures = self._passes_in_a_row = 0
 
     @property
     def window_minimum(self) -> float:
         """min over the judged steps of the window, nan before the first."""
-        return min(j.value for j in self._window) if self._window else math.nan
+        return min(self._values[:self._filled]) if self._filled else math.nan
 
     def update(self, judgement: Judgement) -> Transition | None:
         """Account one step; return RAISE or CLEAR when the decision changes."""
         passed = judgement.passed
         if passed is None:
             return None
-        window = self._window
-        if len(window) == self._size and not window[0].passed:  # the oldest, a failure, leaves the window
-            self._failures -= 1
-        window.append(judgement)
+        slot = self._next
+        if self._filled == self._size:
+            if self._failed[slot]:  # the oldest, a failure, leaves the window
+                self._failures -= 1
+        else:
+            self._filled += 1
+        self._failed[slot] = not passed
+        self._values[slot] = judgement.value
+        self._next = slot + 1 if slot + 1 < self._size else 0
         if passed:
             self._passes_in_a_row += 1
         else:

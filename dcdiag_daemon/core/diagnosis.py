@@ -38,8 +38,6 @@ class DriveDiagnosis:
         self.profile = profile
         self.detectors = detectors if detectors is not None else default_detectors(profile)
         self.debouncers = [Debouncer(profile.decision) for _ in self.detectors]
-        # what observe calls per step, looked up once
-        self._steps = [(d.judge, b.update, d.kind) for d, b in zip(self.detectors, self.debouncers)]
         self.timeout = profile.frames.timeout if profile.frames else DEFAULT_TIMEOUT
         self.startup_grace = max(startup_grace, self.timeout)
         self.last_sample: Sample | None = None
@@ -68,12 +66,12 @@ class DriveDiagnosis:
                 detector.reset()
                 debouncer.reset()
         self.last_sample = sample
-        judgements = self.last_judgements
-        for i, (judge, update, kind) in enumerate(self._steps):
-            judgement = judgements[i] = judge(sample)
-            transition = update(judgement)
+        judgements, debouncers = self.last_judgements, self.debouncers
+        for i, detector in enumerate(self.detectors):
+            judgement = judgements[i] = detector.judge(sample)
+            transition = debouncers[i].update(judgement)
             if transition is not None:  # a raise comes on a failing step: its value decided it
-                events.append(FaultEvent(sample.time, kind, transition, judgement.value))
+                events.append(FaultEvent(sample.time, detector.kind, transition, judgement.value))
         eq19 = judgements[0]
         if eq19.passed is None:
             self.not_evaluated[eq19.reason] += 1

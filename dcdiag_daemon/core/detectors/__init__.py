@@ -1,25 +1,29 @@
 """Detectors: each judges a step against one model of a healthy drive.
 
-A detector is a class with a ``kind`` (the ``FaultKind`` it raises),
-``judge(sample) -> Judgement`` and ``reset()`` (forget history after a gap).
+A detector is a subclass of ``Detector`` with a ``kind`` (the ``FaultKind``
+it raises), ``judge(sample) -> Judgement`` and ``reset()`` (forget history
+after a gap).  A base class, not a protocol: compiled (setup.py), a call
+through a base class is a C call, through a protocol a Python one.
 Adding a detector is adding a module here and naming it in ``default_detectors``.
 """
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import ClassVar
 
 from ..decision import FaultKind, Judgement
 from ..profile import DriveProfile
 from ..sample import Sample
 
 
-class Detector(Protocol):
-    kind: FaultKind
+class Detector:
+    kind: ClassVar[FaultKind]
 
-    def judge(self, sample: Sample) -> Judgement: ...
+    def judge(self, sample: Sample) -> Judgement:
+        raise NotImplementedError
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        raise NotImplementedError
 
 
 def default_detectors(profile: DriveProfile) -> list[Detector]:

@@ -23,12 +23,12 @@ motion must not clear just because the drive came to rest.
 from __future__ import annotations
 
 import math
-from collections import deque
 from math import fsum, isfinite, sqrt
 
 from ..decision import FaultKind, Judgement
 from ..profile import DriveProfile
 from ..sample import Sample
+from . import Detector
 
 WINDOW = 100  # steps over which the angle and the integrated speed are compared
 SIGMAS = 6.0  # healthy simulated drives stay below 5.2 over 10^6 windows
@@ -38,7 +38,13 @@ FILLING = Judgement(None, math.nan, "filling")
 STANDSTILL = Judgement(None, math.nan, "standstill")
 
 
-class ConsistencyDetector:
+class ConsistencyDetector(Detector):
+    """The window's readings live in rings of WINDOW + 1 slots, overwritten in place.
+
+    Slot ``_head`` holds step k - WINDOW once the window is full: its angle is
+    phi(k-N), and its increment and square are the ones leaving the sums.
+    """
+
     kind = FaultKind.MEASURING_SYSTEM
 
     def __init__(self, profile: DriveProfile):
@@ -49,12 +55,14 @@ class ConsistencyDetector:
         self._var_rule = (a_max * profile.step**2 / 2.0) ** 2
         self._max_turn = 2.0 * profile.limits.speed * WINDOW * profile.step
         self._resting = (WINDOW + 1) * profile.omega_min**2
+        self._angles: list[float] = [0.0] * (WINDOW + 1)
+        self._increments: list[float] = [0.0] * (WINDOW + 1)  # T * (w(k-1) + w(k)) / 2; a step's first is 0
+        self._squares: list[float] = [0.0] * (WINDOW + 1)
         self.reset()
 
     def reset(self) -> None:
-        self._angles: deque[float] = deque(maxlen=WINDOW + 1)
-        self._increments: deque[float] = deque(maxlen=WINDOW)  # T * (w(k-1) + w(k)) / 2
-        self._squares: deque[float] = deque(maxlen=WINDOW + 1)
+        self._head = 0  # the oldest slot
+        self._count = 0  # steps in the rings, up to WINDOW + 1
         self._last_speed = math.nan
         self._integral = self._sum_squares = 0.0
         self._since_resum = 0
@@ -64,35 +72,43 @@ class ConsistencyDetector:
         if not (isfinite(w) and isfinite(phi)):
             self.reset()
             return INVALID
-        angles = self._angles
-        if angles and abs(phi - angles[-1]) > self._max_turn:
+        angles, increments, squares = self._angles, self._increments, self._squares
+        size = WINDOW + 1
+        if self._count and abs(phi - angles[(self._head + self._count - 1) % size]) > self._max_turn:
             self.reset()
-            angles = self._angles
-        # the three windows fill together: full once there are WINDOW + 1 angles (and WINDOW increments)
-        full = len(angles) == WINDOW + 1
-        if angles:
-            increment = 0.5 * self.step * (self._last_speed + w)
-            if full:
-                self._integral -= self._increments[0]
-            self._increments.append(increment)
-            self._integral += increment
+        increment = 0.5 * self.step * (self._last_speed + w) if self._count else 0.0
         square = w * w
-        if full:
-            self._sum_squares -= self._squares[0]
-        self._squares.append(square)
+        if self._count == size:
+            # the oldest step leaves: its increment (from the step before it) and its square;
+            # the new oldest's increment leaves the integral too, it looks back outside the window
+            slot = self._head
+            self._head = (slot + 1) % size
+            self._integral -= increments[self._head]
+            self._sum_squares -= squares[slot]
+        else:
+            slot = (self._head + self._count) % size
+            self._count += 1
+        angles[slot], increments[slot], squares[slot] = phi, increment, square
+        self._integral += increment
         self._sum_squares += square
-        angles.append(phi)
         self._last_speed = w
         self._since_resum += 1
         if self._since_resum >= WINDOW:  # running sums drift: add them up afresh now and then
-            self._integral, self._sum_squares = fsum(self._increments), fsum(self._squares)
-            self._since_resum = 0
-        if len(angles) <= WINDOW:
+            self._resum()
+        if self._count < size:
             return FILLING
         if self._sum_squares < self._resting:
             return STANDSTILL
-        first = angles[0]
+        first = angles[self._head]
         sigma = sqrt(self._var_angle * (first * first + phi * phi)
                      + self._var_speed * self._sum_squares + self._var_rule)
         z = abs(phi - first - self._integral) / sigma
         return Judgement(z <= SIGMAS, z, "")
+
+    def _resum(self) -> None:
+        """The sums over the window afresh: squares of every step in it, increments of all but the oldest."""
+        size = WINDOW + 1
+        slots = [(self._head + i) % size for i in range(self._count)]
+        self._integral = fsum([self._increments[s] for s in slots[1:]])
+        self._sum_squares = fsum([self._squares[s] for s in slots])
+        self._since_resum = 0

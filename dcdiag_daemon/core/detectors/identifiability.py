@@ -6,22 +6,23 @@ from ..criterion import Criterion, Verdict
 from ..decision import FaultKind, Judgement
 from ..profile import DriveProfile
 from ..sample import Sample
+from . import Detector
 
-REASONS = {v: v.name.lower() for v in Verdict}
-_JUDGED = {v: v.judged for v in Verdict}  # a dict read, cheaper per step than the property
+REASONS = tuple(v.name.lower() for v in Verdict)  # by Verdict value: a tuple index, cheaper per step than a dict
+_JUDGED = tuple(v.judged for v in Verdict)
 
 
-class IdentifiabilityDetector:
+class IdentifiabilityDetector(Detector):
     kind = FaultKind.UNIDENTIFIABLE
 
     def __init__(self, profile: DriveProfile):
         self.criterion = Criterion.from_profile(profile)
-        self._evaluate, self._gamma = self.criterion.evaluate, self.criterion.gamma
+        self._gamma = self.criterion.gamma
         self._planned_before: float | None = None  # omega*(k), from the step before
 
     def judge(self, sample: Sample) -> Judgement:
         planned = sample.planned_speed
-        verdict, value = self._evaluate(sample.speed, planned, self._planned_before)
+        verdict, value = self.criterion.evaluate(sample.speed, planned, self._planned_before)
         self._planned_before = planned
         if not _JUDGED[verdict]:
             return Judgement(None, value, REASONS[verdict])

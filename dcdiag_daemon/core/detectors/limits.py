@@ -8,12 +8,13 @@ from math import isnan
 from ..decision import FaultKind, Judgement
 from ..profile import DriveProfile
 from ..sample import Sample
+from . import Detector
 
 
 INVALID = Judgement(None, math.nan, "invalid")
 
 
-class LimitDetector:
+class LimitDetector(Detector):
     """Fails a step where |I|, |U| or |omega| exceeds its limit; the value is the largest |x|/limit.
 
     A reading counts as beyond the limit only when it is beyond it by more

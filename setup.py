@@ -1,0 +1,59 @@
+"""The build: the per-frame path compiled with mypyc where a C compiler allows.
+
+Every frame a gateway receives runs through the modules of ``COMPILED``; they
+are ordinary type-checked Python, and mypyc turns them into C extensions
+that run the same source two to three times faster (docs/benchmarks.md).
+The .py files ship beside the extensions, and Python prefers an extension
+to a .py of the same name.  Without a C compiler, or with
+``DCDIAG_PURE_PYTHON=1`` (while editing those modules: an editable install
+puts the extensions next to the .py files and they would shadow the edits),
+the package installs as plain Python and behaves the same, only slower.
+"""
+
+import os
+import sys
+
+from setuptools import setup
+from setuptools.command.build_ext import build_ext
+
+COMPILED = [
+    "dcdiag_daemon/pipeline.py",
+    "dcdiag_daemon/codec.py",
+    "dcdiag_daemon/core/assembly.py",
+    "dcdiag_daemon/core/criterion.py",
+    "dcdiag_daemon/core/decision.py",
+    "dcdiag_daemon/core/diagnosis.py",
+    "dcdiag_daemon/core/model.py",
+    "dcdiag_daemon/core/sample.py",
+    "dcdiag_daemon/core/detectors/__init__.py",
+    "dcdiag_daemon/core/detectors/consistency.py",
+    "dcdiag_daemon/core/detectors/identifiability.py",
+    "dcdiag_daemon/core/detectors/limits.py",
+]
+
+
+class OptionalBuildExt(build_ext):
+    """Build the extensions if this machine can; otherwise say so and install the plain Python."""
+
+    def run(self):
+        try:
+            super().run()
+        except Exception as err:  # no compiler, no Python headers: setuptools raises several kinds
+            # all or nothing: a module's extension without the shared library they all load fails to import
+            for ext in self.extensions:
+                path = self.get_ext_fullpath(ext.name)
+                if os.path.exists(path):
+                    os.remove(path)
+            print(f"dcdiag-daemon: not compiling the per-frame path ({err}); installing it as plain Python",
+                  file=sys.stderr)
+
+
+def extensions():
+    if os.environ.get("DCDIAG_PURE_PYTHON") == "1":
+        return []
+    from mypyc.build import mypycify
+
+    return mypycify(["--config-file", "mypyc.ini", *COMPILED], opt_level="3", group_name="dcdiag_daemon_compiled")
+
+
+setup(ext_modules=extensions(), cmdclass={"build_ext": OptionalBuildExt})
