@@ -53,7 +53,7 @@ def extensions():
         return []
     from mypyc.build import mypycify
 
-    return mypycify(["--config-file", "mypyc.ini", *COMPILED], opt_level="3", group_name="dcdiag_daemon_compiled")
+    return mypycify(COMPILED, opt_level="3", group_name="dcdiag_daemon_compiled")
 
 
 setup(ext_modules=extensions(), cmdclass={"build_ext": OptionalBuildExt})

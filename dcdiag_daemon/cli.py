@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import __version__
+from . import __version__, compiled
 from .commands import calibrate, check, figure1, monitor, replay, run, simulate
 
 
@@ -15,7 +15,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Diagnose the DC-motor drives on a CAN bus by the identifiability criterion "
         "of their state-space model.",
     )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__} "
+                        f"(per-frame path {'compiled' if compiled() else 'in plain Python'})")
     run.add_arguments(parser)
     parser.set_defaults(run=run.run_daemon)
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")

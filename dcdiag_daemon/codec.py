@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import cantools
 
@@ -25,7 +25,7 @@ from .profiles import ProfileError
 
 SYNC_ID = 0x080  # CANopen SYNC
 EMCY_BASE = 0x080  # CANopen EMCY: 0x080 + node id
-EXTENDED = 1 << 31  # route key bit of 29-bit frames
+EXTENDED: Final = 1 << 31  # route key bit of 29-bit frames
 
 Payload = bytes | bytearray  # python-can's Message.data is a bytearray, a log reader's frames bytes
 

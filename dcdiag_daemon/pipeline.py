@@ -10,13 +10,14 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Final
 
 from .codec import SYNC_ID, FrameDecoder, MalformedFrame, Payload, Route, route_key
 from .core.assembly import Part, StepAssembler
 from .core.diagnosis import DEFAULT_STARTUP_GRACE, DriveDiagnosis, FaultEvent
 from .core.profile import DriveProfile
 
-SYNC_KEY = route_key(SYNC_ID, False)
+SYNC_KEY: Final = route_key(SYNC_ID, False)
 
 
 @dataclass

@@ -38,8 +38,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from math import isfinite
 from enum import IntEnum
+from math import isfinite
+from typing import Final
 
 import numpy as np
 
@@ -67,10 +68,17 @@ class Verdict(IntEnum):
         return self <= Verdict.STALLED
 
 
-# The members as plain module names for the per-step path: on CPython 3.11 reading an
-# attribute of an Enum class costs as much as the rest of a comparison.
-_EVALUATED, _STALLED, _STANDSTILL, _STARTING, _REVERSAL, _INVALID = (
-    Verdict.EVALUATED, Verdict.STALLED, Verdict.STANDSTILL, Verdict.STARTING, Verdict.REVERSAL, Verdict.INVALID)
+# The members as module constants for the per-step path: reading an attribute of an Enum
+# class costs as much as the rest of a comparison, and compiled (setup.py), a Final is a
+# C variable where any other global is a dict look-up.
+_EVALUATED: Final = Verdict.EVALUATED
+_STALLED: Final = Verdict.STALLED
+_STANDSTILL: Final = Verdict.STANDSTILL
+_STARTING: Final = Verdict.STARTING
+_REVERSAL: Final = Verdict.REVERSAL
+_INVALID: Final = Verdict.INVALID
+_NAN: Final = math.nan
+_MINUS_INF: Final = -math.inf
 
 
 def observability_matrix(a: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -146,8 +154,8 @@ class Criterion:
             det_a = det_state_matrix(self.motor, self.step, w_measured, w_planned)
             return verdict, det_a**N_STATES * self.det_c
         if verdict is _STALLED:
-            return verdict, -math.inf
-        return verdict, math.nan
+            return verdict, _MINUS_INF
+        return verdict, _NAN
 
     def verdicts(self, w_measured, w_planned, w_planned_before=None) -> np.ndarray:
         """The verdicts of many steps, as an int8 array of ``Verdict`` values.

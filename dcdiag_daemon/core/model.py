@@ -13,11 +13,13 @@ two agree.
 
 from __future__ import annotations
 
+from typing import Final
+
 import numpy as np
 
 from .profile import MotorParameters
 
-N_STATES = 3  # n of eq. 19: current, speed, angle
+N_STATES: Final = 3  # n of eq. 19: current, speed, angle
 
 
 def continuous_matrices(

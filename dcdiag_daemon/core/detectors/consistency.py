@@ -24,18 +24,19 @@ from __future__ import annotations
 
 import math
 from math import fsum, isfinite, sqrt
+from typing import Final
 
 from ..decision import FaultKind, Judgement
 from ..profile import DriveProfile
 from ..sample import Sample
 from . import Detector
 
-WINDOW = 100  # steps over which the angle and the integrated speed are compared
-SIGMAS = 6.0  # healthy simulated drives stay below 5.2 over 10^6 windows
+WINDOW: Final = 100  # steps over which the angle and the integrated speed are compared
+SIGMAS: Final = 6.0  # healthy simulated drives stay below 5.2 over 10^6 windows
 
-INVALID = Judgement(None, math.nan, "invalid")
-FILLING = Judgement(None, math.nan, "filling")
-STANDSTILL = Judgement(None, math.nan, "standstill")
+INVALID: Final = Judgement(None, math.nan, "invalid")
+FILLING: Final = Judgement(None, math.nan, "filling")
+STANDSTILL: Final = Judgement(None, math.nan, "standstill")
 
 
 class ConsistencyDetector(Detector):

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+from typing import Final
+
 from ..criterion import Criterion, Verdict
 from ..decision import FaultKind, Judgement
 from ..profile import DriveProfile
 from ..sample import Sample
 from . import Detector
 
-REASONS = tuple(v.name.lower() for v in Verdict)  # by Verdict value: a tuple index, cheaper per step than a dict
-_JUDGED = tuple(v.judged for v in Verdict)
+REASONS: Final = tuple(v.name.lower() for v in Verdict)  # by Verdict value: a tuple index, cheaper per step than a dict
+_JUDGED: Final = tuple(v.judged for v in Verdict)
 
 
 class IdentifiabilityDetector(Detector):

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import math
 from math import isnan
+from typing import Final
 
 from ..decision import FaultKind, Judgement
 from ..profile import DriveProfile
 from ..sample import Sample
 from . import Detector
 
-
-INVALID = Judgement(None, math.nan, "invalid")
+INVALID: Final = Judgement(None, math.nan, "invalid")
 
 
 class LimitDetector(Detector):
