@@ -35,6 +35,10 @@ COMPILED = [
 class OptionalBuildExt(build_ext):
     """Build the extensions if this machine can; otherwise say so and install the plain Python."""
 
+    def finalize_options(self):
+        super().finalize_options()
+        self.force = True  # always link anew: tests/test_build.py dates the build by the library's mtime
+
     def run(self):
         try:
             super().run()
