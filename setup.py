@@ -2,14 +2,16 @@
 
 Every frame a gateway receives runs through the modules of ``COMPILED``; they
 are ordinary type-checked Python, and mypyc turns them into C extensions
-that run the same source two to three times faster (docs/benchmarks.md).
+that run the same source about three times faster (docs/benchmarks.md).
 The .py files ship beside the extensions, and Python prefers an extension
 to a .py of the same name.  Without a C compiler, or with
 ``DCDIAG_PURE_PYTHON=1`` (while editing those modules: an editable install
-puts the extensions next to the .py files and they would shadow the edits),
-the package installs as plain Python and behaves the same, only slower.
+puts the extensions next to the .py files and they would shadow the edits;
+this removes them), the package installs as plain Python and behaves the
+same, only slower.
 """
 
+import glob
 import os
 import sys
 
@@ -40,20 +42,35 @@ class OptionalBuildExt(build_ext):
         self.force = True  # always link anew: tests/test_build.py dates the build by the library's mtime
 
     def run(self):
+        package = os.path.dirname(self.get_ext_fullpath("dcdiag_daemon.pipeline"))
+        remove_extensions(package, keep={self.get_ext_fullpath(ext.name) for ext in self.extensions})
         try:
             super().run()
         except Exception as err:  # no compiler, no Python headers: setuptools raises several kinds
             # all or nothing: a module's extension without the shared library they all load fails to import
-            for ext in self.extensions:
-                path = self.get_ext_fullpath(ext.name)
-                if os.path.exists(path):
-                    os.remove(path)
+            remove_extensions(package)
             print(f"dcdiag-daemon: not compiling the per-frame path ({err}); installing it as plain Python",
                   file=sys.stderr)
 
 
+def remove_extensions(package: str, keep: set[str] = frozenset()) -> None:
+    """Delete the extension files under ``package`` but ``keep``.
+
+    One left from an earlier build (in build/, or beside the .py files of an
+    editable install) would shadow its .py file, or load a library that no
+    longer holds its module.
+    """
+    kept = {os.path.abspath(path) for path in keep}
+    for pattern in ("*.so", "*.pyd"):
+        for path in glob.glob(os.path.join(package, "**", pattern), recursive=True):
+            if os.path.abspath(path) not in kept:
+                os.remove(path)
+
+
 def extensions():
     if os.environ.get("DCDIAG_PURE_PYTHON") == "1":
+        for package in ["dcdiag_daemon", *glob.glob(os.path.join("build", "lib*", "dcdiag_daemon"))]:
+            remove_extensions(package)
         return []
     from mypyc.build import mypycify
 
