@@ -303,7 +303,10 @@ def test_on_a_terminal_the_monitor_shows_the_live_view():
 
 
 # ``dcdiag-daemon monitor`` as cli.py will wire it: the command's own add_subparser.
-HARNESS = ("import argparse, sys\n"
+# Ctrl-C as on a terminal: a test run started in the background (a CI job, `cmd &`) ignores
+# SIGINT, its children inherit that, and Python then installs no KeyboardInterrupt handler.
+HARNESS = ("import argparse, signal, sys\n"
+           "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
            "from dcdiag_daemon.commands import monitor\n"
            "parser = argparse.ArgumentParser(prog='dcdiag-daemon')\n"
            "monitor.add_subparser(parser.add_subparsers())\n"
