@@ -60,7 +60,8 @@ def run(quick: bool) -> dict:
     report = r.report()
     figures = {"frames": read, "log_bytes": path.stat().st_size, "logreader_frames_per_s": round(bare_rate),
                "replay_frames_per_s": round(replay_rate), "share": round(share, 3),
-               "replay_own_us_per_frame": round(1e6 * (replay_seconds - read_seconds) / read, 3),
+               "logreader_us_per_frame": round(1e6 * read_seconds / read, 3),
+               "replay_us_per_frame": round(1e6 * replay_seconds / replayed, 3),
                "steps_judged": sum(d["steps_evaluated"] for d in report["drives"]),
                "faults": sum(len(d["faults"]) for d in report["drives"])}
     return result("replay", figures, f"replay >= {TARGET_SHARE:g} x LogReader's bare rate", share >= TARGET_SHARE,
