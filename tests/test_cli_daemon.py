@@ -7,6 +7,8 @@ import subprocess
 import sys
 import time
 
+from dcdiag_daemon import compiled
+
 from .conftest import DRIVES
 
 
@@ -64,3 +66,15 @@ def test_under_no_tui_every_line_has_a_priority_and_a_missing_bus_is_said_once(t
     lines = err.strip().splitlines()
     assert lines and all(line.startswith(("<3>", "<4>", "<5>", "<6>")) for line in lines), lines
     assert sum("cannot open" in line for line in lines) == 1
+
+
+def test_the_journal_says_when_the_per_frame_path_runs_as_plain_python(tmp_path):
+    # .ci/run runs the suite on both builds: each asserts its own half
+    p = daemon("--bus", "bench", "--interface", "virtual", "--profiles", str(DRIVES), "--no-tui",
+               "--state-dir", str(tmp_path), "--duration", "1")
+    out, err = p.communicate(timeout=30)
+    notes = [line for line in err.splitlines() if "plain Python" in line]
+    assert p.returncode == 0
+    assert notes == ([] if compiled() else [
+        "<4>NOTE the per-frame path runs as plain Python, not compiled at install "
+        "(README: The compiled per-frame path)"])

@@ -20,7 +20,7 @@ import can
 from rich.console import Console
 
 from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL
-from .. import demo
+from .. import compiled, demo
 from ..bus import BusConfigError, BusSettings, link_is_up, open_bus, resolve_settings
 from ..codec import DEFAULT_NODE_ID, SHIPPED_DRIVES
 from ..core.decision import Transition
@@ -221,6 +221,10 @@ def run_daemon(args: argparse.Namespace) -> int:
     if history is not None:
         for old in history.recent(HISTORY_LINES):
             daemon.status.add_event(start, 6, f"history {old.timestamp} {old.action.upper()} {old.drive} {old.fault}")
+    if not compiled():  # installed without a C compiler: it judges the same, at about 3 x the CPU a frame
+        hooks.on_line(daemon.status.add_event(
+            start, 4, "NOTE the per-frame path runs as plain Python, not compiled at install "
+            "(README: The compiled per-frame path)"))
 
     def on_stop(signum, frame):
         notifier.stopping()
