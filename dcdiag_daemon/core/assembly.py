@@ -19,6 +19,7 @@ role that has arrived, so that nothing is allocated per frame.
 from __future__ import annotations
 
 import math
+from math import isnan
 from collections.abc import Iterable, Sequence
 from typing import NamedTuple
 
@@ -45,8 +46,7 @@ class StepAssembler:
         self._gap = _GAP_STEPS * step
         self._values = [math.nan] * len(ROLES)  # by slot; a role the layout lacks (voltage) stays nan
         self._arrived = 0  # bits of the roles of the open step that have arrived
-        self._open = False  # a step is open
-        self._opened = math.nan  # when the open step began
+        self._opened = math.nan  # when the open step began; nan = no step open
         self._emitted = False  # the open (SYNC) step was already emitted
         self._last_time = -math.inf
         self.duplicates = 0
@@ -63,16 +63,15 @@ class StepAssembler:
     def reset(self) -> None:
         """Drop the open step and continuity (after the bus was down)."""
         self._arrived = 0
-        self._open = False
+        self._opened = math.nan
         self._emitted = False
         self._last_time = -math.inf
 
     def on_sync(self, timestamp: float) -> None:
         """A SYNC frame: close the open step, open the next."""
-        if self._open and not self._emitted:
+        if not isnan(self._opened) and not self._emitted:
             self.incomplete += 1
         self._arrived = 0
-        self._open = True
         self._opened = timestamp
         self._emitted = False
 
@@ -88,15 +87,14 @@ class StepAssembler:
         """
         mask, slots = part
         if self.sync:
-            if not self._open:
+            if isnan(self._opened):
                 self.unsynchronised += len(slots)
                 return None
             if self._emitted:
                 self.duplicates += len(slots)
                 return None
             self.duplicates += (self._arrived & mask).bit_count()
-        elif not self._open:
-            self._open = True
+        elif isnan(self._opened):
             self._opened = timestamp
         elif timestamp - self._opened > self._half_step:
             # the open step is stale: its missing roles are not coming
@@ -121,5 +119,5 @@ class StepAssembler:
             self._emitted = True
         else:
             self._arrived = 0
-            self._open = False
+            self._opened = math.nan
         return sample

@@ -32,6 +32,7 @@ from ..sample import Sample
 from . import Detector
 
 WINDOW: Final = 100  # steps over which the angle and the integrated speed are compared
+SLOTS: Final = WINDOW + 1  # readings a window of WINDOW steps spans
 SIGMAS: Final = 6.0  # healthy simulated drives stay below 5.2 over 10^6 windows
 
 INVALID: Final = Judgement(None, math.nan, "invalid")
@@ -40,7 +41,7 @@ STANDSTILL: Final = Judgement(None, math.nan, "standstill")
 
 
 class ConsistencyDetector(Detector):
-    """The window's readings live in rings of WINDOW + 1 slots, overwritten in place.
+    """The window's readings live in rings of SLOTS slots, overwritten in place.
 
     Slot ``_head`` holds step k - WINDOW once the window is full: its angle is
     phi(k-N), and its increment and square are the ones leaving the sums.
@@ -55,15 +56,15 @@ class ConsistencyDetector(Detector):
         a_max = profile.motor.kM * profile.limits.current / profile.motor.J
         self._var_rule = (a_max * profile.step**2 / 2.0) ** 2
         self._max_turn = 2.0 * profile.limits.speed * WINDOW * profile.step
-        self._resting = (WINDOW + 1) * profile.omega_min**2
-        self._angles: list[float] = [0.0] * (WINDOW + 1)
-        self._increments: list[float] = [0.0] * (WINDOW + 1)  # T * (w(k-1) + w(k)) / 2; a step's first is 0
-        self._squares: list[float] = [0.0] * (WINDOW + 1)
+        self._resting = SLOTS * profile.omega_min**2
+        self._angles: list[float] = [0.0] * SLOTS
+        self._increments: list[float] = [0.0] * SLOTS  # T * (w(k-1) + w(k)) / 2; a step's first is 0
+        self._squares: list[float] = [0.0] * SLOTS
         self.reset()
 
     def reset(self) -> None:
         self._head = 0  # the oldest slot
-        self._count = 0  # steps in the rings, up to WINDOW + 1
+        self._count = 0  # steps in the rings, up to SLOTS
         self._last_speed = math.nan
         self._integral = self._sum_squares = 0.0
         self._since_resum = 0
@@ -74,20 +75,19 @@ class ConsistencyDetector(Detector):
             self.reset()
             return INVALID
         angles, increments, squares = self._angles, self._increments, self._squares
-        size = WINDOW + 1
-        if self._count and abs(phi - angles[(self._head + self._count - 1) % size]) > self._max_turn:
+        if self._count and abs(phi - angles[(self._head + self._count - 1) % SLOTS]) > self._max_turn:
             self.reset()
         increment = 0.5 * self.step * (self._last_speed + w) if self._count else 0.0
         square = w * w
-        if self._count == size:
+        if self._count == SLOTS:
             # the oldest step leaves: its increment (from the step before it) and its square;
             # the new oldest's increment leaves the integral too, it looks back outside the window
             slot = self._head
-            self._head = (slot + 1) % size
+            self._head = (slot + 1) % SLOTS
             self._integral -= increments[self._head]
             self._sum_squares -= squares[slot]
         else:
-            slot = (self._head + self._count) % size
+            slot = (self._head + self._count) % SLOTS
             self._count += 1
         angles[slot], increments[slot], squares[slot] = phi, increment, square
         self._integral += increment
@@ -96,7 +96,7 @@ class ConsistencyDetector(Detector):
         self._since_resum += 1
         if self._since_resum >= WINDOW:  # running sums drift: add them up afresh now and then
             self._resum()
-        if self._count < size:
+        if self._count < SLOTS:
             return FILLING
         if self._sum_squares < self._resting:
             return STANDSTILL
@@ -108,8 +108,7 @@ class ConsistencyDetector(Detector):
 
     def _resum(self) -> None:
         """The sums over the window afresh: squares of every step in it, increments of all but the oldest."""
-        size = WINDOW + 1
-        slots = [(self._head + i) % size for i in range(self._count)]
+        slots = [(self._head + i) % SLOTS for i in range(self._count)]
         self._integral = fsum([self._increments[s] for s in slots[1:]])
         self._sum_squares = fsum([self._squares[s] for s in slots])
         self._since_resum = 0
