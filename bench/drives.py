@@ -24,7 +24,7 @@ from pathlib import Path
 from dcdiag_daemon.codec import SHIPPED_DRIVES
 from dcdiag_daemon.core.profile import DriveProfile
 from dcdiag_daemon.profiles import load_profiles
-from dcdiag_daemon.simulation import Frame, FrameSource, SimulatedDrive
+from dcdiag_daemon.simulated_frames import Frame, FrameSource, SimulatedDrive
 
 N_DRIVES = 8
 SEED = 8

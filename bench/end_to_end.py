@@ -48,7 +48,7 @@ from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.core.profile import DecisionSettings
 from dcdiag_daemon.daemon import Daemon, DaemonOptions
 from dcdiag_daemon.pipeline import Pipeline
-from dcdiag_daemon.simulation import FRAME_SPACING, FrameEncoder
+from dcdiag_daemon.simulated_frames import FRAME_SPACING, FrameEncoder
 
 from . import drives
 from .common import result

@@ -1,4 +1,4 @@
-"""Calibration batches on several processes: the shell's side of ``core.calibration``.
+"""Calibration batches on several processes: the shell's side of ``core.calibration_runs``.
 
 The core simulates one batch at a time and never starts a process; this
 module hands it a ``run_batches`` that spreads the batches over a process
@@ -14,7 +14,7 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-from .core.calibration import Batch, RunResult, run_serially, simulate_batch
+from .core.calibration_runs import Batch, RunResult, run_serially, simulate_batch
 
 _progress_queue = None
 

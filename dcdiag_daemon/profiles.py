@@ -14,7 +14,6 @@ from typing import Any
 import yaml
 
 from .core.measuring import measuring_system_identifiable
-from .core.calibration import Tolerances
 from .core.trajectory import PRESETS
 from .core.profile import (
     ChannelAccuracy,
@@ -24,6 +23,7 @@ from .core.profile import (
     Limits,
     MotorParameters,
     SignalRef,
+    Tolerances,
 )
 from .units import UnitError, parse_quantity
 
@@ -110,6 +110,28 @@ def _motor(s: _Section) -> MotorParameters:
     )
     s.finish()
     return motor
+
+
+def _tolerances(s: _Section) -> Tolerances:
+    """Bands are [low, high] factors; ``copper_tempco`` (1/K) and ``warm_up`` (K) numbers."""
+    defaults = Tolerances()
+    values: dict[str, Any] = {}
+    for name in Tolerances.BANDS:
+        value = s.raw(name, getattr(defaults, name))
+        if (not isinstance(value, (list, tuple)) or len(value) != 2
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
+            raise s.error(name, f"expected [low, high] factors, got {value!r}")
+        values[name] = (float(value[0]), float(value[1]))
+    for name in ("copper_tempco", "warm_up"):
+        value = s.raw(name, getattr(defaults, name))
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise s.error(name, f"expected a number, got {value!r}")
+        values[name] = float(value)
+    s.finish()
+    try:
+        return Tolerances(**values)
+    except ValueError as err:
+        raise ProfileError(s.source, s.prefix, str(err)) from None
 
 
 def _signal(s: _Section, name: str, required: bool = True) -> SignalRef | None:
@@ -201,18 +223,14 @@ def parse_profile(data: Any, source: str, path: Path | None = None) -> DriveProf
     trajectory = top.text("trajectory", "cnc")
     if trajectory not in PRESETS:
         raise top.error("trajectory", f"expected one of {', '.join(PRESETS)}, got {trajectory!r}")
-    calibration = top.raw("calibration", None)  # tolerance bands, read by `calibrate` only
-    if calibration is not None:
-        try:
-            Tolerances.from_mapping(calibration)
-        except ValueError as err:
-            raise ProfileError(source, "", str(err)) from None
+    calibration = top.section("calibration", required=False)  # tolerance bands, used by `calibrate` only
+    tolerances = Tolerances() if calibration is None else _tolerances(calibration)
     top.finish()
     return DriveProfile(
         name=name, node_id=node_id, motor=motor, nominal_speed=nominal_speed,
         nominal_voltage=nominal_voltage, step=step, accuracy=accuracy, gamma=gamma,
         omega_min=omega_min, limits=limits, decision=decision, frames=frames,
-        trajectory=trajectory, source=source,
+        trajectory=trajectory, tolerances=tolerances, source=source,
     )
 
 

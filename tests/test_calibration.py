@@ -1,4 +1,4 @@
-"""Choosing gamma by simulation (core.calibration, commands.calibrate).
+"""Choosing gamma by simulation (core.calibration and the modules it uses, commands.calibrate).
 
 Expected values come from hand computation or from an independent brute
 force, never from the module's own output.
@@ -17,16 +17,20 @@ from hypothesis import strategies as st
 
 from dcdiag_daemon.commands import calibrate as command
 from dcdiag_daemon.core import calibration as cal
-from dcdiag_daemon.core.calibration import FaultCase, RunSpec, Tolerances
+from dcdiag_daemon.core import calibration_runs
+from dcdiag_daemon.core import gamma_placement as placing
+from dcdiag_daemon.core import judging
+from dcdiag_daemon.core.calibration_runs import RunSpec
+from dcdiag_daemon.core.fault_cases import FaultCase
 from dcdiag_daemon.core.criterion import Criterion
 from dcdiag_daemon.core.decision import Debouncer, FaultKind, Judgement, Transition
 from dcdiag_daemon.core.diagnosis import DriveDiagnosis
 from dcdiag_daemon.core.faults import parse_fault
-from dcdiag_daemon.core.profile import DecisionSettings
+from dcdiag_daemon.core.profile import DecisionSettings, Tolerances
 from dcdiag_daemon.core.sample import Sample
 from dcdiag_daemon.core.simulator import DriveSimulator
 from dcdiag_daemon.parallel import process_pool
-from dcdiag_daemon.profiles import load_profile
+from dcdiag_daemon.profiles import ProfileError, load_profile
 
 from .conftest import DRIVES, ISERMANN, make_profile
 
@@ -40,23 +44,23 @@ def test_window_threshold_by_hand():
     # window 3, raise_count 2; the 2nd smallest of each window, partial windows at the start:
     # [0.9] -> none, [0.9 0.5] -> 0.9, [0.9 0.5 0.8] -> 0.8, [0.5 0.8 0.7] -> 0.7,
     # [0.8 0.7 0.2] -> 0.7, [0.7 0.2 0.9] -> 0.7, [0.2 0.9 0.6] -> 0.6: c = 0.6
-    assert cal.window_threshold([0.9, 0.5, 0.8, 0.7, 0.2, 0.9, 0.6], 3, 2) == 0.6
+    assert judging.window_threshold([0.9, 0.5, 0.8, 0.7, 0.2, 0.9, 0.6], 3, 2) == 0.6
     # the same rule with raise_count 1 is the plain minimum
-    assert cal.window_threshold([0.9, 0.5, 0.8, 0.7, 0.2, 0.9, 0.6], 3, 1) == 0.2
+    assert judging.window_threshold([0.9, 0.5, 0.8, 0.7, 0.2, 0.9, 0.6], 3, 1) == 0.2
     # two low values 4 apart never share a window of 3
-    assert cal.window_threshold([0.1, 0.9, 0.9, 0.9, 0.1, 0.9], 3, 2) == 0.9
+    assert judging.window_threshold([0.1, 0.9, 0.9, 0.9, 0.1, 0.9], 3, 2) == 0.9
     # stalled steps (-inf): two in one window raise at any gamma
-    assert cal.window_threshold([0.8, -INF, 0.9, -INF, 0.7], 3, 2) == -INF
+    assert judging.window_threshold([0.8, -INF, 0.9, -INF, 0.7], 3, 2) == -INF
     # fewer judged values than raise_count: never raises
-    assert cal.window_threshold([0.1], 3, 2) == INF
+    assert judging.window_threshold([0.1], 3, 2) == INF
 
 
 def test_window_threshold_counts_only_windows_that_end_after_first():
     v = [0.1, 0.1, 0.9, 0.9, 0.9, 0.5, 0.9, 0.4]
-    assert cal.window_threshold(v, 3, 2) == 0.1
+    assert judging.window_threshold(v, 3, 2) == 0.1
     # windows ending at 3..7: [.1 .9 .9] .9, [.9 .9 .9] .9, [.9 .9 .5] .9, [.9 .5 .9] .9, [.5 .9 .4] .5
-    assert cal.window_threshold(v, 3, 2, first=3) == 0.5
-    assert cal.window_threshold(v, 3, 2, first=8) == INF
+    assert judging.window_threshold(v, 3, 2, first=3) == 0.5
+    assert judging.window_threshold(v, 3, 2, first=8) == INF
 
 
 def _debouncer_raises(values, gamma, s: DecisionSettings) -> bool:
@@ -72,7 +76,7 @@ settings_st = st.integers(1, 8).flatmap(
 @settings(max_examples=300, deadline=None)
 @given(values_st, settings_st)
 def test_the_live_debouncer_raises_exactly_when_gamma_reaches_c_run(values, s):
-    c = cal.window_threshold(values, s.window, s.raise_count)
+    c = judging.window_threshold(values, s.window, s.raise_count)
     for gamma in (-INF, -0.5, 0.0, 0.1, 0.2, 0.3, 0.45, 0.6, 0.9, 1.0):
         assert _debouncer_raises(values, gamma, s) == (gamma >= c), (gamma, c)
 
@@ -88,18 +92,18 @@ def test_debounce_transitions_are_the_debouncers(failed, s):
             live_raise.append(i)
         elif t is Transition.CLEAR:
             live_clear.append(i)
-    raised, cleared = cal.debounce(np.array(failed, dtype=bool), s)
+    raised, cleared = judging.debounce(np.array(failed, dtype=bool), s)
     assert raised.tolist() == live_raise and cleared.tolist() == live_clear
 
 
 def test_debounce_by_hand_with_a_clear_shorter_than_the_window():
     # window 4, 2 of 4 raise, 1 pass clears: F F P -> raise at 1, clear at 2; the window
     # still holds 2 failures at 3 (F F P P), so the debouncer raises again there
-    raised, cleared = cal.debounce(np.array([1, 1, 0, 0, 0, 0], dtype=bool), DecisionSettings(4, 2, 1))
+    raised, cleared = judging.debounce(np.array([1, 1, 0, 0, 0, 0], dtype=bool), DecisionSettings(4, 2, 1))
     assert raised.tolist() == [1, 3] and cleared.tolist() == [2, 4]
     # window 5, 2 of 5, 2 passes clear: raise at 1, clear at 3, raise again at 4 on a pass (F F P P P
     # in the window); the passes before that raise do not count, so the clear comes at 6, not 5
-    raised, cleared = cal.debounce(np.array([1, 1, 0, 0, 0, 0, 0], dtype=bool), DecisionSettings(5, 2, 2))
+    raised, cleared = judging.debounce(np.array([1, 1, 0, 0, 0, 0, 0], dtype=bool), DecisionSettings(5, 2, 2))
     assert raised.tolist() == [1, 4] and cleared.tolist() == [3, 6]
 
 
@@ -109,27 +113,27 @@ def test_debounce_by_hand_with_a_clear_shorter_than_the_window():
 
 def test_choose_gamma_by_hand():
     # the least c_run 0.5, less 10 % of it
-    assert cal.choose_gamma([0.6, 0.5, 0.8], margin=0.1) == (0.45, 0.5)
+    assert placing.choose_gamma([0.6, 0.5, 0.8], margin=0.1) == (0.45, 0.5)
     # a negative bound moves further down: -0.2 - 0.5 * 0.2
-    assert cal.choose_gamma([-0.2, 0.3], margin=0.5) == (-0.3, -0.2)
+    assert placing.choose_gamma([-0.2, 0.3], margin=0.5) == (-0.3, -0.2)
     # one run in three may raise: the midpoint between the smallest and the second smallest
-    assert cal.choose_gamma([0.6, 0.5, 0.8], false_alarm_rate=0.34) == (0.55, 0.6)
-    with pytest.raises(cal.CalibrationError, match="raise at any gamma"):
-        cal.choose_gamma([0.6, -INF])
+    assert placing.choose_gamma([0.6, 0.5, 0.8], false_alarm_rate=0.34) == (0.55, 0.6)
+    with pytest.raises(placing.CalibrationError, match="raise at any gamma"):
+        placing.choose_gamma([0.6, -INF])
 
 
 def test_round_down_never_rounds_up():
-    assert cal.round_down(0.45678) == 0.456
-    assert cal.round_down(-0.1234) == -0.124
-    assert cal.round_down(0.5) == 0.5
-    assert cal.round_down(1234.5) == 1230.0
+    assert placing.round_down(0.45678) == 0.456
+    assert placing.round_down(-0.1234) == -0.124
+    assert placing.round_down(0.5) == 0.5
+    assert placing.round_down(1234.5) == 1230.0
 
 
 def test_effective_ratio_inverts_the_eq19_value():
     c = Criterion.from_profile(make_profile())
     # at omega* = omega^ the nominal Isermann drive gives det A~ of the hand computation below
-    assert cal.effective_ratio(c, _cruise_value(c.det_c)) == pytest.approx(1.0, abs=1e-12)
-    assert cal.effective_ratio(c, -INF) == INF
+    assert placing.effective_ratio(c, _cruise_value(c.det_c)) == pytest.approx(1.0, abs=1e-12)
+    assert placing.effective_ratio(c, -INF) == INF
 
 
 def _cruise_value(det_c: float) -> float:
@@ -147,7 +151,7 @@ def _cruise_value(det_c: float) -> float:
 def test_tolerance_draws_stay_in_their_bands():
     t = Tolerances()
     rng = np.random.default_rng(3)
-    draws = [t.draw(ISERMANN, rng) for _ in range(2000)]
+    draws = [calibration_runs.draw_motor(t, ISERMANN, rng) for _ in range(2000)]
     r = np.array([d.R for d in draws]) / ISERMANN.R
     # 0.925 cold .. 1.075 * (1 + 0.00393 * 40) = 1.244 warm
     assert r.min() >= 0.925 and r.max() <= 1.075 * 1.1572 and r.max() > 1.2
@@ -160,15 +164,23 @@ def test_tolerance_draws_stay_in_their_bands():
     assert 0.45 < np.mean(kfr < 1.0) < 0.55
 
 
-def test_tolerances_from_a_profile_mapping():
-    t = Tolerances.from_mapping({"J": [0.5, 1.5], "warm_up": 60})
-    assert t.J == (0.5, 1.5) and t.warm_up == 60.0 and t.L == (0.95, 1.05)
-    with pytest.raises(ValueError, match="calibration.Jay: unknown key"):
-        Tolerances.from_mapping({"Jay": [1, 2]})
-    with pytest.raises(ValueError, match="calibration.kfr: expected"):
-        Tolerances.from_mapping({"kfr": 2})
-    with pytest.raises(ValueError, match="0 < low <= high"):
-        Tolerances.from_mapping({"R": [1.2, 1.1]})
+def _profile_with(tmp_path, calibration: str):
+    for name in ("x-axis.yaml", "dcdiag.dbc"):
+        shutil.copy(DRIVES / name, tmp_path / name)
+    path = tmp_path / "x-axis.yaml"
+    path.write_text(path.read_text() + calibration)
+    return path
+
+
+def test_tolerances_are_read_with_the_profile(tmp_path):
+    t = load_profile(_profile_with(tmp_path, "calibration:\n  J: [0.5, 1.5]\n  warm_up: 60\n")).tolerances
+    assert (t.J, t.warm_up, t.L, t.kfr) == ((0.5, 1.5), 60.0, (0.95, 1.05), (0.5, 2.0))
+    assert load_profile(DRIVES / "x-axis.yaml").tolerances == Tolerances()
+    for text, message in [("  Jay: [1, 2]\n", "calibration.Jay: unknown key"),
+                          ("  kfr: 2\n", r"calibration.kfr: expected \[low, high\] factors, got 2"),
+                          ("  R: [1.2, 1.1]\n", "calibration: tolerance band R must be 0 < low <= high")]:
+        with pytest.raises(ProfileError, match=message):
+            load_profile(_profile_with(tmp_path, "calibration:\n" + text))
 
 
 # ---------------------------------------------------------------------------
@@ -191,7 +203,7 @@ def _live_events(profile, telemetry, run):
 
 def test_vectorised_judging_raises_when_the_live_daemon_raises():
     profile = make_profile(gamma=0.3, decision=DecisionSettings(window=20, raise_count=10, clear_count=30))
-    trajectory = cal.run_trajectory(profile, 3.0)
+    trajectory = calibration_runs.run_trajectory(profile, 3.0)
     faults = [(), (parse_fault("jam:3Nm@0.3s-0.6s"),), (parse_fault("speed-sensor:dropout@0.25s-0.3s"),
                                                           parse_fault("speed-sensor:dropout@1.2s-1.5s")),
               (parse_fault("speed-sensor:gain:x0.8@1s"),)]
@@ -201,7 +213,7 @@ def test_vectorised_judging_raises_when_the_live_daemon_raises():
     n_raises = n_clears = 0
     for run in range(4):
         live = _live_events(profile, telemetry, run)
-        raised, cleared = cal.raise_times(criterion, profile.decision, telemetry.time, telemetry.speed[run],
+        raised, cleared = judging.raise_times(criterion, profile.decision, telemetry.time, telemetry.speed[run],
                                           telemetry.planned_speed)
         assert (raised.tolist(), cleared.tolist()) == live
         n_raises, n_clears = n_raises + len(live[0]), n_clears + len(live[1])
@@ -210,12 +222,12 @@ def test_vectorised_judging_raises_when_the_live_daemon_raises():
 
 def test_a_calibration_batch_times_detection_as_the_live_daemon():
     profile = make_profile(gamma=0.3)
-    trajectory = cal.run_trajectory(profile, 2.5)
+    trajectory = calibration_runs.run_trajectory(profile, 2.5)
     faults = [parse_fault("jam:2.64Nm@0.7s"), parse_fault("speed-sensor:gain:x0.5@0.9s"),
               parse_fault("resistance:x1.3@0.5s"), None]
     seeds = np.random.SeedSequence(5).spawn(len(faults))
     specs = tuple(RunSpec(ISERMANN, None if f is None else i, f, s) for i, (f, s) in enumerate(zip(faults, seeds)))
-    results = cal.simulate_batch(cal.Batch(profile, trajectory, 2500, specs, 0.3, 0))
+    results = calibration_runs.simulate_batch(calibration_runs.Batch(profile, trajectory, 2500, specs, 0.3, 0))
     sim = DriveSimulator(profile, trajectory, runs=len(faults), faults=[(f,) if f else () for f in faults],
                          seed=list(seeds))
     telemetry = sim.run(2500)
@@ -247,7 +259,7 @@ def test_gamma_lands_where_the_hand_computation_puts_it():
     profile = make_profile(h=(0.0, 0.0, 0.0), trajectory="ramps",
                            decision=DecisionSettings(window=400, raise_count=400, clear_count=400))
     exact = Tolerances(R=(1, 1), warm_up=0.0, L=(1, 1), k=(1, 1), J=(1, 1), kfr=(1, 1))
-    result = cal.calibrate(profile, healthy_runs=2, cases=[], duration=3.0, margin=0.1, tolerances=exact)
+    result = cal.calibrate(replace(profile, tolerances=exact), healthy_runs=2, cases=[], duration=3.0, margin=0.1)
     cruise = _cruise_value(1.0)  # 0.48429...
     assert result.healthy_c == pytest.approx([cruise, cruise], rel=1e-4)
     assert result.gamma == math.floor(cruise * 0.9 * 1000) / 1000  # 0.435...: rounded down to 3 digits
@@ -280,14 +292,16 @@ def test_a_calibrated_profile_is_quiet_on_fresh_runs_and_catches_what_its_table_
     rates = {r.name: r.rate for r in result.rows}
     assert rates["jam:2.64Nm"] == 1.0 and rates["speed-sensor:dropout"] == 1.0  # what the table claims
     calibrated = replace(profile, gamma=result.gamma)
-    trajectory = cal.run_trajectory(profile, 3.2)
+    trajectory = calibration_runs.run_trajectory(profile, 3.2)
     steps = 3200
-    fresh = cal.healthy_specs(profile, 40, seed=1234, tolerances=Tolerances())
-    quiet = cal.simulate_batch(cal.Batch(calibrated, trajectory, steps, tuple(fresh), result.gamma, 0))
+    fresh = calibration_runs.healthy_specs(profile, 40, seed=1234, tolerances=Tolerances())
+    quiet = calibration_runs.simulate_batch(
+        calibration_runs.Batch(calibrated, trajectory, steps, tuple(fresh), result.gamma, 0))
     assert not any(r.raised_before_onset for r in quiet)
     caught = [c for c in CASES if rates[FaultCase(c.kind, c.severity).name] == 1.0]
-    fresh = cal.faulty_specs(profile, caught, 4, seed=1234, tolerances=Tolerances(), duration=3.2)
-    runs = cal.simulate_batch(cal.Batch(calibrated, trajectory, steps, tuple(fresh), result.gamma, 0))
+    fresh = calibration_runs.faulty_specs(profile, caught, 4, seed=1234, tolerances=Tolerances(), duration=3.2)
+    runs = calibration_runs.simulate_batch(
+        calibration_runs.Batch(calibrated, trajectory, steps, tuple(fresh), result.gamma, 0))
     assert all(r.detected for r in runs)
 
 
@@ -345,12 +359,3 @@ def test_the_command_writes_gamma_report_and_plot(tmp_path, capsys):
     changed = [line for line in path.read_text().splitlines() if line not in before.splitlines()]
     assert changed[-1] == f"  gamma: {gamma:g}" and all(line.startswith("  # ") for line in changed[:-1])
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-
-
-def test_the_command_reads_tolerance_bands_from_the_profile(tmp_path):
-    path = tmp_path / "p.yaml"
-    path.write_text("name: a\ncalibration:\n  J: [0.5, 1.5]\n  warm_up: 60\n")
-    t = command.tolerances_of(path)
-    assert (t.J, t.warm_up, t.kfr) == ((0.5, 1.5), 60.0, (0.5, 2.0))
-    path.write_text("name: a\n")
-    assert command.tolerances_of(path) == Tolerances()

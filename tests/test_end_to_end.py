@@ -17,7 +17,7 @@ from dcdiag_daemon.core.faults import parse_fault
 from dcdiag_daemon.daemon import Daemon, DaemonOptions, Hooks
 from dcdiag_daemon.pipeline import Pipeline
 from dcdiag_daemon.profiles import load_profiles
-from dcdiag_daemon.simulation import FrameSource, SimulatedDrive
+from dcdiag_daemon.simulated_frames import FrameSource, SimulatedDrive
 
 from .conftest import DRIVES
 

@@ -20,7 +20,7 @@ import pytest
 from rich.console import Console
 
 from dcdiag_daemon.commands import monitor as monitor_command
-from dcdiag_daemon.monitor import NoDaemon, StatusServer, StatusSocketError, default_socket_path, follow
+from dcdiag_daemon.status_socket import NoDaemon, StatusServer, StatusSocketError, default_socket_path, follow
 from dcdiag_daemon.status import DriveStatus, EventLine, Snapshot, summary_line
 
 NAN = math.nan

@@ -16,24 +16,16 @@ import re
 import sys
 import textwrap
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
-import yaml
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from ..core.calibration import (
-    DEFAULT_DURATION,
-    DEFAULT_MARGIN,
-    DEFAULT_RUNS,
-    GAMMA_DIGITS,
-    Calibration,
-    CalibrationError,
-    Tolerances,
-    calibrate,
-)
+from ..core.calibration import DEFAULT_DURATION, DEFAULT_RUNS, Calibration, calibrate
+from ..core.gamma_placement import DEFAULT_MARGIN, GAMMA_DIGITS, CalibrationError
+from ..core.profile import Tolerances
 from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
 from ..parallel import default_workers, process_pool
 from ..profiles import ProfileError, load_profile
@@ -93,7 +85,7 @@ def header_lines(cal: Calibration) -> list[str]:
     hours = cal.healthy_runs * cal.duration / 3600.0
     return [
         f"{cal.profile} ({cal.source}): gamma = {cal.gamma:g} (was {cal.previous_gamma:g})",
-        f"  chosen as {cal.how_chosen()}",
+        f"  chosen as {how_chosen(cal)}",
         f"  gamma is the eq. 19 value at w*/w^ = {cal.gamma_ratio:.3f}; serviceable runs reach "
         f"{cal.bound_ratio:.3f} (c_run {cal.bound:.4g})",
         f"  false alarms at gamma: {cal.false_alarms} of {cal.healthy_runs} serviceable runs "
@@ -141,11 +133,73 @@ def footer_line(cal: Calibration, seconds: float, workers: int) -> str:
 
 
 # ---------------------------------------------------------------------------
+# --report
+
+
+def how_chosen(cal: Calibration) -> str:
+    """How gamma was placed, in a sentence for the header, the report and the profile's comment."""
+    if cal.false_alarm_rate is None or cal.bound == float(np.min(cal.healthy_c)):
+        rule = (f"the least c_run of {cal.healthy_runs} serviceable runs ({cal.bound:.4g}) "
+                f"less a {100 * cal.margin:g} % margin")
+    else:
+        rule = (f"a false-alarm rate of {cal.false_alarm_rate:g} over {cal.healthy_runs} serviceable runs "
+                f"(bound {cal.bound:.4g})")
+    return f"{rule}; {cal.duration:g} s runs, seed {cal.seed}"
+
+
+def report_json(cal: Calibration) -> dict:
+    """The whole calibration as JSON-ready data (``--report``): inf and -inf as strings, nan as null."""
+    per_case = [
+        {"fault": r.name, "kind": r.kind, "severity": r.severity, "runs": r.runs, "detected": r.detected,
+         "detection_rate": r.rate, "median_time_to_detect": _json(r.median_time),
+         "worst_time_to_detect": _json(r.worst_time), "raised_before_onset": r.raised_before_onset,
+         "median_c_run": _json(r.c_median)}
+        for r in cal.rows
+    ]
+    return {
+        "profile": cal.profile, "source": cal.source, "seed": cal.seed, "duration": cal.duration,
+        "healthy_runs": cal.healthy_runs, "runs_per_fault_case": cal.runs_per_case,
+        "margin": cal.margin, "false_alarm_rate_target": cal.false_alarm_rate,
+        "tolerances": describe_tolerances(cal.tolerances),
+        "decision": asdict(cal.decision),
+        "gamma": cal.gamma, "gamma_ratio": _json(cal.gamma_ratio), "bound": _json(cal.bound),
+        "bound_ratio": _json(cal.bound_ratio), "previous_gamma": cal.previous_gamma,
+        "how_chosen": how_chosen(cal),
+        "false_alarms": cal.false_alarms,
+        "healthy": {"c_run_min": _json(float(np.min(cal.healthy_c))),
+                    "c_run_median": _json(float(np.median(cal.healthy_c))),
+                    "stalled_steps": cal.healthy_stalled, "judged_steps": cal.healthy_judged,
+                    "c_run": [_json(x) for x in cal.healthy_c.tolist()]},
+        "faults": per_case,
+        "faulty_c_run": [[int(k), _json(x)] for k, x in zip(cal.faulty_case.tolist(), cal.faulty_c.tolist())],
+    }
+
+
+def _json(value):
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return None
+    if isinstance(value, float) and not math.isfinite(value):
+        return "-inf" if value < 0 else "inf"
+    return value
+
+
+def describe_tolerances(t: Tolerances) -> dict:
+    """The bands as the report prints them."""
+    return {
+        "R": f"x{t.R[0]:g}..x{t.R[1]:g}, times 1 + {t.copper_tempco * 100:g} %/K x 0..{t.warm_up:g} K",
+        "L": f"x{t.L[0]:g}..x{t.L[1]:g}",
+        "kE = kM": f"x{t.k[0]:g}..x{t.k[1]:g} (one draw)",
+        "J": f"x{t.J[0]:g}..x{t.J[1]:g}",
+        "kfr": f"x{t.kfr[0]:g}..x{t.kfr[1]:g} (log-uniform)",
+    }
+
+
+# ---------------------------------------------------------------------------
 # --write
 
 
 def gamma_comment(cal: Calibration) -> list[str]:
-    text = (f"Chosen by `dcdiag-daemon calibrate`: {cal.how_chosen()}; the eq. 19 value at "
+    text = (f"Chosen by `dcdiag-daemon calibrate`: {how_chosen(cal)}; the eq. 19 value at "
             f"w*/w^ = {cal.gamma_ratio:.3f}. See docs/detection.md.")
     return ["# " + line for line in textwrap.wrap(text, COMMENT_WIDTH - 2)]
 
@@ -273,17 +327,9 @@ def plot(path: str, cal: Calibration) -> None:
 # ---------------------------------------------------------------------------
 
 
-def tolerances_of(path: str | Path) -> Tolerances:
-    """The profile's optional ``calibration:`` bands, else the defaults."""
-    data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    section = data.get("calibration") if isinstance(data, dict) else None
-    return Tolerances() if section is None else Tolerances.from_mapping(section)
-
-
 def _do_calibrate(args: argparse.Namespace) -> int:
     try:
         profile = load_profile(args.profile)
-        tolerances = tolerances_of(args.profile)
         if args.runs < 2:
             raise ValueError(f"--runs must be at least 2, got {args.runs}")
         if not args.duration > 0:
@@ -311,7 +357,7 @@ def _do_calibrate(args: argparse.Namespace) -> int:
 
             started = time.perf_counter()
             cal = calibrate(profile, runs=args.runs, seed=args.seed, duration=args.duration, margin=args.margin,
-                            false_alarm_rate=args.false_alarm_rate, tolerances=tolerances,
+                            false_alarm_rate=args.false_alarm_rate,
                             run_batches=process_pool(workers),
                             progress=advance if show else None)
             seconds = time.perf_counter() - started
@@ -324,7 +370,7 @@ def _do_calibrate(args: argparse.Namespace) -> int:
     status = EXIT_OK
     try:
         if args.report:
-            report = {**cal.to_json(), "seconds": seconds, "workers": workers}
+            report = {**report_json(cal), "seconds": seconds, "workers": workers}
             Path(args.report).write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
         if args.write:
             write_gamma(args.profile, cal)

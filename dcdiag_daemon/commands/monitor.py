@@ -18,7 +18,7 @@ from rich.console import Console
 
 from ..exitcodes import EXIT_FAILURE, EXIT_OK
 from ..liveview import LiveView
-from ..monitor import DEFAULT_RUNTIME_DIRECTORY, SOCKET_NAME, StatusSocketError, default_socket_path, follow
+from ..status_socket import DEFAULT_RUNTIME_DIRECTORY, SOCKET_NAME, StatusSocketError, default_socket_path, follow
 from ..status import Snapshot, summary_line
 
 SUMMARY_INTERVAL = 1.0  # s between summary lines off a terminal

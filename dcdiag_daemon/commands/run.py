@@ -1,7 +1,8 @@
 """``dcdiag-daemon --bus CHANNEL``: the daemon itself.
 
 Wires the loop to its production collaborators: python-can, the profiles,
-the terminal or journal, sd_notify, the fault history and the signals.
+the terminal or journal, sd_notify, the fault history and the signals; and
+``--demo``'s simulated machine, which plays its frames on a virtual bus.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -20,23 +22,33 @@ import can
 from rich.console import Console
 
 from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL
-from .. import compiled, demo
+from .. import compiled
 from ..bus import BusConfigError, BusSettings, link_is_up, open_bus, resolve_settings
-from ..codec import DEFAULT_NODE_ID, SHIPPED_DRIVES
+from ..codec import DEFAULT_NODE_ID, SHIPPED_DRIVES, SYNC_ID
 from ..core.decision import Transition
+from ..core.faults import Fault
+from ..core.profile import DriveProfile
+from ..core.simulator import DriveSimulator
+from ..core.trajectory import preset
 from ..daemon import Daemon, DaemonOptions, Hooks
 from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
 from ..history import FaultHistory, HistoryRecord, state_directory, utc_timestamp
 from ..liveview import LiveView
-from ..monitor import StatusServer, StatusSocketError, default_socket_path
 from ..notify import Notifier, WatchdogPacer
 from ..pipeline import Pipeline
 from ..profiles import ProfileError, load_profiles
 from ..reporting import LineReporter, under_journal
+from ..simulated_frames import FrameEncoder, SimulatedDrive, common_step
 from ..status import clock_text, describe_event, summary_line
+from ..status_socket import StatusServer, StatusSocketError, default_socket_path
 
 DEFAULT_PROFILES = "/etc/dcdiag"
 DEMO_DURATION = 15.0  # s the demo runs without a terminal and without --duration
+DEMO_CHANNEL = "dcdiag-demo"
+FAULTY_AXIS = 1  # the second profile
+FAULT_CYCLES = 3  # the faulty axis loops over three cycles, the fault in the second
+JAM_TORQUE_SHARE = 1.5  # of the stall torque kM * I_max: more than the motor can give
+SUBSTEPS = 5  # the drives' controllers at five times the telemetry rate keep the demo's start short
 HISTORY_LINES = 10  # events read back from the history at start
 
 log = logging.getLogger(__name__)
@@ -161,7 +173,7 @@ def run_daemon(args: argparse.Namespace) -> int:
         paths = args.profiles or [str(SHIPPED_DRIVES)]
     try:
         if args.demo:
-            settings = BusSettings("virtual", demo.CHANNEL, None)
+            settings = BusSettings("virtual", DEMO_CHANNEL, None)
         else:
             settings = resolve_settings(args.bus, args.interface, args.bitrate)
         profiles = load_profiles(paths)
@@ -252,7 +264,7 @@ def run_daemon(args: argparse.Namespace) -> int:
         timer.start()
     player_stop = threading.Event()
     if machine is not None:
-        player_bus = can.Bus(demo.CHANNEL, interface="virtual", preserve_timestamps=True)
+        player_bus = can.Bus(DEMO_CHANNEL, interface="virtual", preserve_timestamps=True)
         player = threading.Thread(target=machine.play, args=(player_bus, player_stop), name="demo", daemon=True)
         player.start()
     if live is not None:
@@ -287,14 +299,14 @@ def _terminal_alive() -> bool:
         return False
 
 
-def _demo_machine(profiles) -> demo.DemoMachine:
+def _demo_machine(profiles) -> DemoMachine:
     print(f"simulating the machine's {len(profiles)} axes ...", file=sys.stderr)
-    machine = demo.DemoMachine(profiles)
+    machine = DemoMachine(profiles)
     machine.prepare()
     return machine
 
 
-def closing_summary(daemon: Daemon, faults_seen, machine: demo.DemoMachine | None) -> list[str]:
+def closing_summary(daemon: Daemon, faults_seen, machine: DemoMachine | None) -> list[str]:
     """What a run that ends by itself prints last: the drives, their faults, and the demo's jam."""
     snapshot = daemon.snapshot(time.time())
     lines = [f"summary: {summary_line(snapshot)}"]
@@ -312,3 +324,82 @@ def closing_summary(daemon: Daemon, faults_seen, machine: demo.DemoMachine | Non
             lines.append(f"  demo: {name} jammed ({jam.severity:g} N*m) at {clock_text(started)}: {verdict}")
     return lines
 
+
+# ---------------------------------------------------------------------------
+# The demo
+
+
+class DemoMachine:
+    """A simulated three-axis machine on python-can's virtual bus (``--demo``).
+
+    Each axis plays its profile's work cycle; the second axis meets a jam it
+    cannot overcome in the middle of its second cycle, for one second, and its
+    loop of three cycles repeats.  The frames are simulated once, before the
+    machine starts, and then played in real time, so the demo needs no more
+    CPU than the daemon it shows.
+    """
+
+    def __init__(self, profiles: Sequence[DriveProfile], seed: int = 1):
+        self.profiles = list(profiles)
+        self.step = common_step([SimulatedDrive(p) for p in self.profiles])
+        self.seed = seed
+        self.loops: list[list[list[tuple[int, bytes, bool]]]] = []
+        self.fault: tuple[str, Fault] | None = None
+        self.started = threading.Event()
+        self.t0 = 0.0
+
+    def _jam(self, profile: DriveProfile, cycle: float) -> Fault:
+        """A collision at the middle of the second cycle's first cruise, lasting one second."""
+        torque = JAM_TORQUE_SHARE * profile.motor.kM * profile.limits.current
+        start = round(cycle + 0.35 * cycle, 3)
+        return Fault("jam", round(torque, 2), start, start + 1.0)
+
+    def prepare(self) -> None:
+        """Simulate each axis's loop once (a few seconds of CPU)."""
+        for index, profile in enumerate(self.profiles):
+            cycle = preset(profile.trajectory, profile)
+            cycles, faults = 1, ()
+            if index == FAULTY_AXIS % len(self.profiles):
+                cycles = FAULT_CYCLES
+                jam = self._jam(profile, cycle.duration)
+                faults = (jam,)
+                self.fault = (profile.name, jam)
+            steps = int(round(cycles * cycle.duration / self.step))
+            telemetry = DriveSimulator(profile, cycle.repeat(cycles), faults=faults, seed=self.seed + index,
+                                       substeps=SUBSTEPS).run(steps)
+            self.loops.append(FrameEncoder(profile).encode_run(telemetry))
+
+    def play(self, bus: can.BusABC, stop: threading.Event) -> None:
+        """Send step after step in real time until ``stop``; a late step is sent at once, never skipped.
+
+        ``bus`` should keep the frames' timestamps (virtual: preserve_timestamps=True).
+        """
+        sync = any(p.frames.sync for p in self.profiles)
+        self.t0 = time.time()
+        self.started.set()
+        k = 0
+        while not stop.is_set():
+            t = self.t0 + k * self.step  # stamped with its schedule, as a drive's own clock would
+            delay = t - time.time()
+            if delay > 0 and stop.wait(delay):
+                break
+            if sync:
+                bus.send(can.Message(timestamp=t, arbitration_id=SYNC_ID, data=b"", is_extended_id=False))
+            for loop in self.loops:
+                for can_id, data, extended in loop[k % len(loop)]:
+                    bus.send(can.Message(timestamp=t, arbitration_id=can_id, data=data, is_extended_id=extended))
+            k += 1
+
+    def fault_times(self) -> list[tuple[float, float]]:
+        """(start, end) wall-clock times of the jams played so far."""
+        if self.fault is None or not self.started.is_set():
+            return []
+        name, jam = self.fault
+        period = len(self.loops[FAULTY_AXIS % len(self.loops)]) * self.step
+        elapsed = time.time() - self.t0
+        times = []
+        n = 0
+        while n * period + jam.start <= elapsed:
+            times.append((self.t0 + n * period + jam.start, self.t0 + n * period + jam.end))
+            n += 1
+        return times

@@ -16,7 +16,7 @@ from ..core.trajectory import PRESETS
 from . import LOG_CHANNEL, check_log_suffix
 from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
 from ..profiles import ProfileError, load_profiles
-from ..simulation import SimulatedDrive, frames
+from ..simulated_frames import SimulatedDrive, frames
 
 
 

@@ -6,6 +6,7 @@ These are plain values, already validated by the loader
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 
@@ -108,6 +109,37 @@ class FrameLayout:
 
 
 @dataclass(frozen=True)
+class Tolerances:
+    """Bands of the true parameters of a serviceable drive, as factors of the profile's motor.
+
+    ``calibrate`` draws each factor uniformly within its band, independently
+    per run: R within ``R`` times the warm-up rise 1 + ``copper_tempco`` * dT,
+    dT uniform in [0, ``warm_up``] K (copper: 0.393 %/K; 40 K gives +15.7 %);
+    L within ``L``; kE = kM within ``k`` (one draw for both: one flux);
+    J within ``J``; kfr log-uniformly within ``kfr``.  A profile's optional
+    ``calibration:`` section sets them; absent keys keep these defaults.
+    """
+
+    R: tuple[float, float] = (0.925, 1.075)
+    copper_tempco: float = 0.00393
+    warm_up: float = 40.0
+    L: tuple[float, float] = (0.95, 1.05)
+    k: tuple[float, float] = (0.9, 1.1)
+    J: tuple[float, float] = (0.8, 1.2)
+    kfr: tuple[float, float] = (0.5, 2.0)
+
+    BANDS = ("R", "L", "k", "J", "kfr")
+
+    def __post_init__(self) -> None:
+        for name in self.BANDS:
+            low, high = getattr(self, name)
+            if not (0.0 < low <= high and math.isfinite(high)):
+                raise ValueError(f"tolerance band {name} must be 0 < low <= high; got {(low, high)}")
+        if not (self.copper_tempco >= 0.0 and self.warm_up >= 0.0):
+            raise ValueError("copper_tempco and warm_up must be >= 0")
+
+
+@dataclass(frozen=True)
 class DriveProfile:
     """One drive as the diagnostic daemon knows it."""
 
@@ -124,6 +156,7 @@ class DriveProfile:
     decision: DecisionSettings = field(default_factory=DecisionSettings)
     frames: FrameLayout | None = None
     trajectory: str = "cnc"
+    tolerances: Tolerances = field(default_factory=Tolerances)
     source: str = ""
     """The file the profile was read from, for messages; empty when built in code."""
 
