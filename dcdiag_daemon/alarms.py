@@ -18,20 +18,13 @@ from dataclasses import dataclass
 from .codec import alarm_can_id, encode_alarm
 from .core.decision import FaultKind, Transition
 from .core.diagnosis import FaultEvent
+from .errors import BusUnavailable, TransmitQueueFull
 
 log = logging.getLogger(__name__)
 
 DEFAULT_MAX_RATE = 20  # alarm frames per second, all drives together
 DEFAULT_REPEAT_INTERVAL = 5.0  # s between repeats of an active fault
 QUEUE_LIMIT = 256  # transitions waiting for budget; beyond it the oldest are dropped
-
-
-class TransmitQueueFull(Exception):
-    """The interface's transmit queue is full (ENOBUFS): the frame was not sent."""
-
-
-class BusUnavailable(Exception):
-    """The interface is down or gone (ENETDOWN, ENXIO): the frame was not sent."""
 
 
 @dataclass

@@ -13,12 +13,12 @@ from dataclasses import dataclass
 
 import can
 
-from .alarms import BusUnavailable, TransmitQueueFull
+from .errors import BusUnavailable, ConfigurationError, TransmitQueueFull
 
 DEFAULT_INTERFACE = "socketcan"
 
 
-class BusConfigError(ValueError):
+class BusConfigError(ConfigurationError, ValueError):
     """The bus settings cannot work (unknown interface, no channel): a configuration error."""
 
 

@@ -20,13 +20,15 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
+from .errors import DataError
+
 CAN_ERR_FLAG = 0x20000000
 CAN_EFF_MASK = 0x1FFFFFFF
 
 Frame = tuple[float, int, bytes, bool, bool, bool]  # timestamp, id, data, extended, remote, error
 
 
-class CandumpError(ValueError):
+class CandumpError(DataError, ValueError):
     """A line that is not a candump frame: the file and the line number say where."""
 
 

@@ -1,4 +1,9 @@
-"""The ``dcdiag-daemon`` command line."""
+"""The ``dcdiag-daemon`` command line.
+
+Every error a command raises on purpose (errors.py) ends here: one line on
+stderr, and the exit status of its branch (exitcodes.py).  A usage error is
+argparse's too, as one line and EX_USAGE (64), not its usage text and 2.
+"""
 
 from __future__ import annotations
 
@@ -7,10 +12,23 @@ import sys
 
 from . import __version__, compiled
 from .commands import calibrate, check, figure1, monitor, replay, run, simulate
+from .errors import DcdiagError, UsageError
+from .exitcodes import exit_status
+from .reporting import one_line, under_journal
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse that raises UsageError in place of printing its usage and exiting 2.
+
+    Subcommands' parsers are of the same class (``add_subparsers`` makes them so).
+    """
+
+    def error(self, message: str):
+        raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="dcdiag-daemon",
         description="Diagnose the DC-motor drives on a CAN bus by the identifiability criterion "
         "of their state-space model.",
@@ -26,9 +44,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    return args.run(args)
+    try:
+        args = build_parser().parse_args(argv)
+        return args.run(args)
+    except DcdiagError as err:
+        priority = "<3>" if under_journal() else ""  # journald reads it as LOG_ERR
+        print(f"{priority}error: {one_line(str(err))}", file=sys.stderr)
+        return exit_status(err)
 
 
 if __name__ == "__main__":

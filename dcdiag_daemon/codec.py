@@ -21,7 +21,7 @@ from typing import Any, Final
 import cantools
 
 from .core.profile import DriveProfile
-from .profiles import ProfileError
+from .errors import DataError, ProfileError
 
 SYNC_ID = 0x080  # CANopen SYNC
 EMCY_BASE = 0x080  # CANopen EMCY: 0x080 + node id
@@ -38,7 +38,7 @@ def route_key(can_id: int, is_extended: bool) -> int:
     return can_id | EXTENDED if is_extended else can_id
 
 
-class MalformedFrame(ValueError):
+class MalformedFrame(DataError, ValueError):
     """A frame of a known id whose content cannot be a measurement; ``kind`` says why."""
 
     def __init__(self, kind: str, detail: str):

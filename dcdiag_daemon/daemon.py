@@ -19,10 +19,11 @@ from dataclasses import asdict, dataclass
 
 import can
 
-from .alarms import AlarmSender, BusUnavailable
+from .alarms import AlarmSender
 from .bus import error_frame_kinds, filters_for, transmitter
 from .core.decision import FaultKind, Transition
 from .core.diagnosis import FaultEvent
+from .errors import BusUnavailable
 from .pipeline import Drive, Pipeline
 from .status import EventLine, StatusTracker, summary_line
 

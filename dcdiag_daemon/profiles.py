@@ -25,17 +25,10 @@ from .core.profile import (
     SignalRef,
     Tolerances,
 )
+from .errors import ProfileError
 from .units import UnitError, parse_quantity
 
 PROFILE_SUFFIXES = (".yaml", ".yml")
-
-
-class ProfileError(ValueError):
-    """A profile that cannot be loaded: file, key and what was expected."""
-
-    def __init__(self, source: str, key: str, message: str):
-        self.source, self.key = source, key
-        super().__init__(f"{source}: {key}: {message}" if key else f"{source}: {message}")
 
 
 class _Section:

@@ -23,6 +23,11 @@ def under_journal(environ=os.environ) -> bool:
     return bool(environ.get("JOURNAL_STREAM"))
 
 
+def one_line(text: str) -> str:
+    """``text`` on one line: the journal's last line, the one an operator reads, says it all."""
+    return "; ".join(line.strip() for line in text.splitlines() if line.strip())
+
+
 class LineReporter:
     def __init__(self, stream: TextIO | None = None, *, plain: bool):
         self.stream = stream or sys.stderr

@@ -19,7 +19,7 @@ from .core.faults import Fault
 from .core.profile import DriveProfile
 from .core.simulator import DriveSimulator
 from .core.trajectory import preset
-from .profiles import ProfileError
+from .errors import ProfileError
 
 FRAME_SPACING = 20e-6  # s between a step's frames, as they would queue on a 1 Mbit/s bus
 

@@ -39,6 +39,7 @@ import stat
 from collections.abc import Mapping
 from pathlib import Path
 
+from .errors import DcdiagError
 from .status import Snapshot
 
 log = logging.getLogger(__name__)
@@ -55,7 +56,7 @@ DISCARD_PER_PUBLISH = 16  # reads of 4 KiB of what a client wrote, per publish
 _NOSIGNAL = getattr(socket, "MSG_NOSIGNAL", 0)  # EPIPE, never SIGPIPE, whatever the process's handler
 
 
-class StatusSocketError(OSError):
+class StatusSocketError(DcdiagError, OSError):
     """The status socket cannot be served or followed; the message says why and where.
 
     The OS error behind it, if any, is its ``__cause__``.

@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 import re
 
+from .errors import ConfigurationError
+
 _PREFIXES = {"": 1.0, "k": 1e3, "m": 1e-3, "u": 1e-6, "µ": 1e-6, "μ": 1e-6}
 
 # quantity -> {unit spelling: factor to SI}; spellings taking SI prefixes are
@@ -32,7 +34,7 @@ _PREFIXABLE = {"ohm", "Ω", "H", "V", "A", "s"}
 _QUANTITY_RE = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(\S*)\s*$")
 
 
-class UnitError(ValueError):
+class UnitError(ConfigurationError, ValueError):
     """A value that is not a number, or not in a unit of its quantity."""
 
 

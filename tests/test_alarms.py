@@ -5,7 +5,8 @@ from collections import deque
 
 import pytest
 
-from dcdiag_daemon.alarms import AlarmSender, TransmitQueueFull
+from dcdiag_daemon.alarms import AlarmSender
+from dcdiag_daemon.errors import TransmitQueueFull
 from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.core.diagnosis import FaultEvent
 

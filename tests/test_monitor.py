@@ -302,16 +302,13 @@ def test_on_a_terminal_the_monitor_shows_the_live_view():
     assert "the-last-bus" in text and "y-axis" in text and "unidentifiable" in text
 
 
-# ``dcdiag-daemon monitor`` as cli.py will wire it: the command's own add_subparser.
+# ``dcdiag-daemon monitor`` through cli.main, where its errors become one line and a status.
 # Ctrl-C as on a terminal: a test run started in the background (a CI job, `cmd &`) ignores
 # SIGINT, its children inherit that, and Python then installs no KeyboardInterrupt handler.
-HARNESS = ("import argparse, signal, sys\n"
+HARNESS = ("import signal, sys\n"
            "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
-           "from dcdiag_daemon.commands import monitor\n"
-           "parser = argparse.ArgumentParser(prog='dcdiag-daemon')\n"
-           "monitor.add_subparser(parser.add_subparsers())\n"
-           "args = parser.parse_args(sys.argv[1:])\n"
-           "sys.exit(args.run(args))\n")
+           "from dcdiag_daemon import cli\n"
+           "sys.exit(cli.main(sys.argv[1:]))\n")
 
 
 def monitor_process(*argv, **kw):

@@ -17,7 +17,6 @@ import uuid
 
 import pytest
 
-from dcdiag_daemon import exitcodes
 from dcdiag_daemon.notify import Notifier, WatchdogPacer
 
 
@@ -182,12 +181,6 @@ def test_send_to_an_unbound_abstract_name_never_raises():
     n = Notifier.from_environment({"NOTIFY_SOCKET": f"@dcdiag-nobody-{uuid.uuid4().hex}"})
     assert n.stopping() is False
     assert n.send_errors == 1
-
-
-def test_exit_codes_follow_sysexits():
-    assert exitcodes.EXIT_OK == 0 == os.EX_OK
-    assert exitcodes.EXIT_FAILURE == 1
-    assert exitcodes.EXIT_CONFIG == 78 == os.EX_CONFIG
 
 
 # -- watchdog pacer -------------------------------------------------------------

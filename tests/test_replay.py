@@ -93,4 +93,4 @@ def test_bad_fault_spec_and_unknown_drive_are_errors(tmp_path):
     for spec, message in (("jam:lots@1s", "jam"), ("q-axis=jam:2Nm@1s", "no drive 'q-axis'")):
         out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "simulate", X_AXIS, "--duration", "1",
                               "--fault", spec, "--output", str(tmp_path / "x.log")], capture_output=True, text=True)
-        assert out.returncode == 78 and message in out.stderr
+        assert out.returncode == 64 and message in out.stderr

@@ -72,7 +72,7 @@ def test_restart_policy_spares_config_errors(unit_entries):
     assert values(unit_entries, "Service", "Restart") == ["on-failure"]
     assert values(unit_entries, "Service", "RestartSec")
     # EX_CONFIG from sysexits.h, independent of dcdiag's own constant.
-    assert values(unit_entries, "Service", "RestartPreventExitStatus") == [str(os.EX_CONFIG)]
+    assert values(unit_entries, "Service", "RestartPreventExitStatus") == [f"{os.EX_USAGE} {os.EX_CONFIG}"]
     assert values(unit_entries, "Unit", "StartLimitIntervalSec")
     assert values(unit_entries, "Unit", "StartLimitBurst")
 

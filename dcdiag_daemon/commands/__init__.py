@@ -1,5 +1,7 @@
 """The subcommands of ``dcdiag-daemon``: one module each, with ``add_subparser``."""
 
+from ..errors import UsageError
+
 LOG_SUFFIXES = (".log", ".asc", ".blf")
 """Log formats by suffix, as python-can's Logger and LogReader pick them."""
 LOG_CHANNEL = "vcan0"
@@ -7,6 +9,6 @@ LOG_CHANNEL = "vcan0"
 
 
 def check_log_suffix(path: str, what: str) -> None:
-    """A ValueError naming ``what`` unless ``path`` is a log python-can reads and writes."""
+    """A UsageError naming ``what`` unless ``path`` is a log python-can reads and writes."""
     if not path.endswith(LOG_SUFFIXES):
-        raise ValueError(f"{what} {path}: expected a file ending in {', '.join(LOG_SUFFIXES)}")
+        raise UsageError(f"{what} {path}: expected a file ending in {', '.join(LOG_SUFFIXES)}")

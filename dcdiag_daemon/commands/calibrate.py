@@ -26,9 +26,10 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from ..core.calibration import DEFAULT_DURATION, DEFAULT_RUNS, Calibration, calibrate
 from ..core.gamma_placement import DEFAULT_MARGIN, GAMMA_DIGITS, CalibrationError
 from ..core.profile import Tolerances
-from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
+from ..errors import ProfileError, UsageError
+from ..exitcodes import EXIT_FAILURE, EXIT_OK
 from ..parallel import default_workers, process_pool
-from ..profiles import ProfileError, load_profile
+from ..profiles import load_profile
 
 COMMENT_MARKERS = ("# Provisional", "# Chosen by `dcdiag-daemon calibrate`")
 """A comment block right above ``gamma:`` that starts so is ours to replace on ``--write``."""
@@ -328,22 +329,18 @@ def plot(path: str, cal: Calibration) -> None:
 
 
 def _do_calibrate(args: argparse.Namespace) -> int:
-    try:
-        profile = load_profile(args.profile)
-        if args.runs < 2:
-            raise ValueError(f"--runs must be at least 2, got {args.runs}")
-        if not args.duration > 0:
-            raise ValueError(f"--duration must be positive, got {args.duration:g}")
-        if args.false_alarm_rate is not None and not 0.0 <= args.false_alarm_rate < 1.0:
-            raise ValueError(f"--false-alarm-rate must be in [0, 1), got {args.false_alarm_rate:g}")
-        if not args.margin >= 0.0:
-            raise ValueError(f"--margin must be >= 0, got {args.margin:g}")
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f"--workers must be at least 1, got {args.workers}")
-        workers = args.workers or default_workers()
-    except (ProfileError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_CONFIG
+    profile = load_profile(args.profile)
+    if args.runs < 2:
+        raise UsageError(f"--runs must be at least 2, got {args.runs}")
+    if not args.duration > 0:
+        raise UsageError(f"--duration must be positive, got {args.duration:g}")
+    if args.false_alarm_rate is not None and not 0.0 <= args.false_alarm_rate < 1.0:
+        raise UsageError(f"--false-alarm-rate must be in [0, 1), got {args.false_alarm_rate:g}")
+    if not args.margin >= 0.0:
+        raise UsageError(f"--margin must be >= 0, got {args.margin:g}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    workers = args.workers or default_workers()
     show = sys.stderr.isatty()
     progress = Progress(TextColumn(f"calibrating {profile.name}"), BarColumn(),
                         TextColumn("{task.percentage:>3.0f} %"), TimeElapsedColumn(), TimeRemainingColumn(),
@@ -362,8 +359,7 @@ def _do_calibrate(args: argparse.Namespace) -> int:
                             progress=advance if show else None)
             seconds = time.perf_counter() - started
     except CalibrationError as err:
-        print(f"error: {profile.source}: {err}", file=sys.stderr)
-        return EXIT_FAILURE
+        raise CalibrationError(f"{profile.source}: {err}") from None
     out = header_lines(cal) + (markdown_table(cal) if args.markdown else text_table(cal))
     out.append(footer_line(cal, seconds, workers))
     print("\n".join(out))

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 from ..core.criterion import Criterion
 from ..core.measuring import det_c_lower, det_c_upper
 from ..core.profile import DriveProfile, profile_warnings
-from ..exitcodes import EXIT_CONFIG, EXIT_OK
-from ..profiles import ProfileError, load_profiles
+from ..exitcodes import EXIT_OK
+from ..profiles import load_profiles
 
 
 def add_subparser(subparsers) -> None:
@@ -17,7 +16,7 @@ def add_subparser(subparsers) -> None:
         "check",
         help="validate drive profiles",
         description="Validate drive profiles (files, or folders of *.yaml) and print a summary "
-        "of each. Exits 0 when all are valid, 78 (EX_CONFIG) on the first error.",
+        "of each. Exits 0 when all are valid, 78 (EX_CONFIG) on the first error, naming file and key.",
     )
     parser.add_argument("paths", nargs="+", metavar="PATH", help="profile file or folder")
     parser.set_defaults(run=_do_check)
@@ -46,11 +45,7 @@ def summary(profile: DriveProfile) -> list[str]:
 
 
 def _do_check(args: argparse.Namespace) -> int:
-    try:
-        profiles = load_profiles(args.paths)
-    except ProfileError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_CONFIG
+    profiles = load_profiles(args.paths)
     for profile in profiles:
         print("\n".join(summary(profile)))
     return EXIT_OK

@@ -15,8 +15,8 @@ import numpy as np
 
 from ..core.model import det_state_matrix_array, det_state_matrix_squared
 from ..core.profile import DriveProfile
-from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
-from ..profiles import ProfileError, load_profile
+from ..exitcodes import EXIT_FAILURE, EXIT_OK
+from ..profiles import load_profile
 
 RAMP_RATE = 50.0  # rad/s per second, as in the paper's Figure 1
 SPAN = 2.5  # ramp until 2.5 x nominal speed, past the zero crossing at ~2 x
@@ -75,11 +75,7 @@ def _plot(path: str, profile: DriveProfile, w_planned, det_a, det_aa, crossing: 
 
 
 def _do_figure1(args: argparse.Namespace) -> int:
-    try:
-        profile = load_profile(args.profile)
-    except ProfileError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_CONFIG
+    profile = load_profile(args.profile)
     time, w_planned, det_a, det_aa = figure1_curves(profile)
     crossing = zero_crossing(w_planned, det_a)
     try:

@@ -18,7 +18,7 @@ from rich.console import Console
 
 from ..exitcodes import EXIT_FAILURE, EXIT_OK
 from ..liveview import LiveView
-from ..status_socket import DEFAULT_RUNTIME_DIRECTORY, SOCKET_NAME, StatusSocketError, default_socket_path, follow
+from ..status_socket import DEFAULT_RUNTIME_DIRECTORY, SOCKET_NAME, default_socket_path, follow
 from ..status import Snapshot, summary_line
 
 SUMMARY_INTERVAL = 1.0  # s between summary lines off a terminal
@@ -69,8 +69,5 @@ def _do_monitor(args: argparse.Namespace) -> int:
     except BrokenPipeError:  # `monitor | head -1`: the reader has what it wanted
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         return EXIT_OK
-    except StatusSocketError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_FAILURE
     print(f"error: the dcdiag-daemon at {path} closed the connection (stopped or restarted)", file=sys.stderr)
     return EXIT_FAILURE

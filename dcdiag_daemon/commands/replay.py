@@ -20,13 +20,14 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL, AlarmSender
 from ..bus import error_frame_kinds
-from ..candump import CandumpError, read_candump
+from ..candump import read_candump
 from ..codec import DEFAULT_NODE_ID
 from ..core.decision import Transition
 from . import LOG_CHANNEL, check_log_suffix
-from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
+from ..errors import DcdiagError, UsageError
+from ..exitcodes import EXIT_FAILURE, EXIT_OK
 from ..pipeline import Pipeline
-from ..profiles import ProfileError, load_profiles
+from ..profiles import load_profiles
 from ..status import describe_event
 
 PERIODIC = 0.01  # s of log time between silence checks and alarm flushes, as live
@@ -136,23 +137,18 @@ def _json_number(value: float):
 
 
 def _do_replay(args: argparse.Namespace) -> int:
-    try:
-        profiles = load_profiles(args.profiles)
-        if not Path(args.file).is_file():
-            raise ValueError(f"{args.file}: no such file")
-        check_log_suffix(args.file, "log")
-        if args.output:
-            check_log_suffix(args.output, "--output")
-    except (ProfileError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_CONFIG
+    profiles = load_profiles(args.profiles)
+    if not Path(args.file).is_file():
+        raise UsageError(f"{args.file}: no such file")
+    check_log_suffix(args.file, "log")
+    if args.output:
+        check_log_suffix(args.output, "--output")
     try:
         with (can.Logger(args.output) if args.output else nullcontext()) as writer:
             replay = Replay(profiles, args.node_id, _writer_transmit(writer, lambda: replay.last) if writer else None)
             _run(replay, args.file)
-    except CandumpError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_FAILURE
+    except DcdiagError:
+        raise
     except (OSError, ValueError, can.CanError) as err:
         print(f"error: {args.file}: {err}", file=sys.stderr)
         return EXIT_FAILURE

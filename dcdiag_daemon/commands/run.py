@@ -23,7 +23,7 @@ from rich.console import Console
 
 from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL
 from .. import compiled
-from ..bus import BusConfigError, BusSettings, link_is_up, open_bus, resolve_settings
+from ..bus import BusSettings, link_is_up, open_bus, resolve_settings
 from ..codec import DEFAULT_NODE_ID, SHIPPED_DRIVES, SYNC_ID
 from ..core.decision import Transition
 from ..core.faults import Fault
@@ -31,13 +31,14 @@ from ..core.profile import DriveProfile
 from ..core.simulator import DriveSimulator
 from ..core.trajectory import preset
 from ..daemon import Daemon, DaemonOptions, Hooks
-from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
+from ..errors import DcdiagError
+from ..exitcodes import EXIT_FAILURE, EXIT_OK, exit_status
 from ..history import FaultHistory, HistoryRecord, state_directory, utc_timestamp
 from ..liveview import LiveView
 from ..notify import Notifier, WatchdogPacer
 from ..pipeline import Pipeline
-from ..profiles import ProfileError, load_profiles
-from ..reporting import LineReporter, under_journal
+from ..profiles import load_profiles
+from ..reporting import LineReporter, one_line, under_journal
 from ..simulated_frames import FrameEncoder, SimulatedDrive, common_step
 from ..status import clock_text, describe_event, summary_line
 from ..status_socket import StatusServer, StatusSocketError, default_socket_path
@@ -164,11 +165,6 @@ def run_daemon(args: argparse.Namespace) -> int:
     notifier = Notifier.from_environment()
     paths = args.profiles or [default_profiles()]
 
-    def config_error(message: str) -> int:
-        print(f"<3>error: {message}" if plain else f"error: {message}", file=sys.stderr)
-        notifier.status(f"configuration error: {message}")
-        return EXIT_CONFIG
-
     if args.demo:
         paths = args.profiles or [str(SHIPPED_DRIVES)]
     try:
@@ -180,8 +176,11 @@ def run_daemon(args: argparse.Namespace) -> int:
         machine = _demo_machine(profiles) if args.demo else None
         start = time.time()
         pipeline = Pipeline(profiles, start)
-    except (BusConfigError, ProfileError, ValueError) as err:
-        return config_error(str(err))
+    except DcdiagError as err:
+        message = one_line(str(err))
+        print(f"<3>error: {message}" if plain else f"error: {message}", file=sys.stderr)
+        notifier.status(f"configuration error: {message}")
+        return exit_status(err)
 
     history = None
     if args.state_dir or not args.demo:  # the demo keeps no history unless asked

@@ -10,12 +10,13 @@ import time
 
 import can
 
-from ..bus import BusConfigError, open_bus, resolve_settings
+from ..bus import open_bus, resolve_settings
 from ..core.faults import CATALOGUE, FaultSpecError, parse_fault
 from ..core.trajectory import PRESETS
 from . import LOG_CHANNEL, check_log_suffix
-from ..exitcodes import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK
-from ..profiles import ProfileError, load_profiles
+from ..errors import UsageError
+from ..exitcodes import EXIT_FAILURE, EXIT_OK
+from ..profiles import load_profiles
 from ..simulated_frames import SimulatedDrive, frames
 
 
@@ -59,18 +60,14 @@ def parse_faults(specs: list[str], names: list[str]) -> dict[str, list]:
 
 
 def _do_simulate(args: argparse.Namespace) -> int:
-    try:
-        profiles = load_profiles(args.profiles)
-        faults = parse_faults(args.fault, [p.name for p in profiles])
-        drives = [SimulatedDrive(p, tuple(faults[p.name]), args.trajectory) for p in profiles]
-        if args.output:
-            check_log_suffix(args.output, "--output")
-        if args.duration <= 0:
-            raise ValueError(f"--duration must be positive, got {args.duration:g}")
-        settings = resolve_settings(args.bus, args.interface, None) if args.bus else None
-    except (ProfileError, FaultSpecError, BusConfigError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_CONFIG
+    profiles = load_profiles(args.profiles)
+    faults = parse_faults(args.fault, [p.name for p in profiles])
+    drives = [SimulatedDrive(p, tuple(faults[p.name]), args.trajectory) for p in profiles]
+    if args.output:
+        check_log_suffix(args.output, "--output")
+    if not args.duration > 0:
+        raise UsageError(f"--duration must be positive, got {args.duration:g}")
+    settings = resolve_settings(args.bus, args.interface, None) if args.bus else None
     try:
         if settings is not None:
             return _to_bus(drives, args, settings)

@@ -45,6 +45,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import UsageError
+
 CHANNELS = ("current", "speed", "position")
 """Measuring channels in state order (I, omega, phi)."""
 
@@ -80,7 +82,7 @@ _FACTOR = re.compile(rf"^x({_NUMBER})$")
 _TORQUE = re.compile(rf"^({_NUMBER})Nm$")
 
 
-class FaultSpecError(ValueError):
+class FaultSpecError(UsageError, ValueError):
     """A fault spec or a fault's fields that do not say a valid fault."""
 
 

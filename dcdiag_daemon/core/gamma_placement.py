@@ -7,6 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..errors import DcdiagError
 from .criterion import Criterion
 
 DEFAULT_MARGIN = 0.1
@@ -15,7 +16,7 @@ GAMMA_DIGITS = 3
 """gamma is rounded down to this many significant digits, the value written into a profile."""
 
 
-class CalibrationError(ValueError):
+class CalibrationError(DcdiagError, ValueError):
     """The serviceable and faulty spaces cannot be separated as asked."""
 
 
