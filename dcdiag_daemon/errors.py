@@ -18,8 +18,8 @@ branch it is on says whose fault it is and so how the process ends
     ├── BusError                 the bus failed while running (1: systemd restarts the daemon)
     │   ├── TransmitQueueFull    ENOBUFS: the frame was not sent
     │   └── BusUnavailable       ENETDOWN, ENXIO: the frame was not sent
-    ├── StatusSocketError        (monitor.py) the status socket cannot be served or followed
-    └── CalibrationError         (core/calibration.py) the spaces cannot be separated as asked
+    ├── StatusSocketError        (status_socket.py) the status socket cannot be served or followed
+    └── CalibrationError         (core/gamma_placement.py) the spaces cannot be separated as asked
 
 Classes that were ``ValueError`` or ``OSError`` before the tree keep that
 base too, so an ``except ValueError`` written against them still holds.
