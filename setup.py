@@ -26,6 +26,7 @@ COMPILED = [
     "dcdiag_daemon/core/decision.py",
     "dcdiag_daemon/core/diagnosis.py",
     "dcdiag_daemon/core/model.py",
+    "dcdiag_daemon/core/regression.py",
     "dcdiag_daemon/core/sample.py",
     "dcdiag_daemon/core/detectors/__init__.py",
     "dcdiag_daemon/core/detectors/consistency.py",

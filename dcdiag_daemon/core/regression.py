@@ -1,0 +1,334 @@
+"""The drive model as linear regressions, and recursive least squares on them.
+
+Both equations of the paper's model (eq. 2-3) are linear in parameters:
+
+    electrical  U = R*I + L*dI/dt + kE*omega                 theta_e = [R, L, kE]
+    mechanical  d omega/dt = (kM/J)*I - (kfr/J)*omega - M/J   theta_m = [kM/J, kfr/J, M/J]
+
+This module holds the one definition of their regressor rows, used by the
+online estimator (per step, compiled: setup.py) and by ``identify`` (a whole
+log, in batch: ``core.least_squares``).
+
+Integral form over a window, not derivatives
+--------------------------------------------
+A derivative from 1 ms samples is mostly noise: at 150 rad/s a speed reading
+with h = 1 % has sigma = h*|omega|/3 = 0.5 rad/s, so a one-step difference
+carries sqrt(2)*0.5/1 ms = 700 rad/s^2 of noise, against ramps of about
+1000 rad/s^2.  Worse for a fit, two consecutive differences share a reading,
+so their errors correlate (-1/2) and the covariance least squares reports
+for them is wrong.  Integrated over a window [t_a, t_b] of n steps the
+derivatives become end-point differences:
+
+    integral U dt = R * integral I dt + L * (I_b - I_a) + kE * integral omega dt
+    omega_b - omega_a = (kM/J) * integral I dt - (kfr/J) * integral omega dt - (M/J) * (t_b - t_a)
+
+Divided by the span t_b - t_a, each row keeps the units and the meaning of
+theta of the differential form.  The speed difference over n steps carries
+n times less noise per unit of acceleration; the integrals are trapezoid
+sums of n + 1 readings, whose noise averages out; U(k) is the mean voltage
+over [t_k, t_k+1) (``sample.Sample``), so its integral is exact.  A window
+begins at the sample after the previous window's last, so no two windows
+share a reading: their errors are independent, as least squares assumes.
+The trapezoid rule errs only where a signal bends within one step (a current
+loop faster than T); ``DEFAULT_WINDOW`` keeps windows short beside a ramp
+(about 100 ms) and long beside a step.
+
+The noise a row carries follows from the channels' accuracies (eq. 8:
+sigma_i = h_i*|x_i|/3, ``ChannelNoise``): ``Window`` sums the readings'
+variances with the weights the trapezoid gives them, and its
+``electrical_variance`` and ``mechanical_variance`` turn them into the
+variance of a row's residual at given parameters.  Weighting each row by its inverse gives a weighted fit
+whose normalised residual has unit variance when the model holds.
+
+Recursive least squares with forgetting and an excitation test
+--------------------------------------------------------------
+``RecursiveLeastSquares`` updates theta and its covariance P per row, with
+a forgetting factor.  Where the rows stop being informative (a cruise at one
+speed: I, omega and 1 are proportional, so R and kE, or kM/J, kfr/J and M/J,
+cannot be told apart) an RLS with forgetting winds up its covariance and
+drifts on noise.  So it keeps beside P a forgotten information matrix of the
+recent rows, F = sum lambda^j * w * phi phi^T, and updates only while F,
+scaled to unit diagonal, has its least eigenvalue above ``min_excitation``:
+the rank idea of eq. 7 applied to the parameters, made scale-free so that
+amperes and radians per second weigh alike.  Otherwise it holds its
+estimate and says ``excited`` is False.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Final
+
+ELECTRICAL: Final = ("R", "L", "kE")
+"""The names of theta_e, in the order of an electrical row."""
+MECHANICAL: Final = ("kM/J", "kfr/J", "M/J")
+"""The names of theta_m, in the order of a mechanical row."""
+
+DEFAULT_WINDOW: Final = 10
+"""Steps per window: 10 ms at T = 1 ms, a tenth of a typical ramp; see the module docstring."""
+
+DEFAULT_MIN_EXCITATION: Final = 1e-3
+"""Least eigenvalue of the unit-diagonal information matrix below which the rows count as not exciting."""
+
+
+def electrical_row(current_start: float, current_end: float, current_integral: float, speed_integral: float,
+                   span: float) -> tuple[float, float, float]:
+    """The regressors of the electrical equation over a window of ``span`` s, for theta_e = [R, L, kE].
+
+    Its value (left-hand side) is ``voltage_integral / span``, the mean voltage.
+    """
+    return (current_integral / span, (current_end - current_start) / span, speed_integral / span)
+
+
+def mechanical_row(current_integral: float, speed_integral: float, span: float) -> tuple[float, float, float]:
+    """The regressors of the mechanical equation over a window, for theta_m = [kM/J, kfr/J, M/J].
+
+    Its value is ``(speed_end - speed_start) / span``, the mean acceleration.
+    """
+    return (current_integral / span, -speed_integral / span, -1.0)
+
+
+class ChannelNoise:
+    """The noise of one channel's reading x (eq. 8): variance (h*|x|/3)^2 + floor^2.
+
+    ``floor`` is the standard deviation that remains at x = 0: the
+    resolution q of the signal on the bus (q/sqrt(12), quantisation), which
+    a purely relative model would take for a perfect reading at rest.
+    """
+
+    def __init__(self, accuracy: float, floor: float = 0.0):
+        if not (accuracy >= 0.0 and floor >= 0.0):
+            raise ValueError(f"a channel's accuracy and noise floor must be >= 0; got {accuracy}, {floor}")
+        self.relative = accuracy / 3.0
+        self.floor = floor
+
+    def variance(self, reading: float) -> float:
+        sd = self.relative * reading
+        return sd * sd + self.floor * self.floor
+
+
+class Window:
+    """Trapezoid integrals of I, omega and U over ``length`` steps of ``step`` s, and the rows they make.
+
+    ``push`` each step's readings in order; it returns True when they close
+    a window, and until the next push the window's ``electrical_regressors``,
+    ``electrical_value`` (nan without a voltage reading), ``mechanical_regressors``
+    and ``mechanical_value`` hold its rows, and ``electrical_variance`` and
+    ``mechanical_variance`` the variance their residuals get from the
+    channels' noise.  A nan reading or a step that is not ``continuous``
+    with the one before starts a new window there.
+    """
+
+    def __init__(self, length: int = DEFAULT_WINDOW, step: float = 1e-3,
+                 current_noise: ChannelNoise | None = None, speed_noise: ChannelNoise | None = None):
+        if length < 1:
+            raise ValueError(f"a window needs at least 1 step; got {length}")
+        if not step > 0.0:
+            raise ValueError(f"the step must be positive; got {step}")
+        self.length = length
+        self.step = step
+        self.span = length * step
+        self.current_noise = current_noise if current_noise is not None else ChannelNoise(0.0)
+        self.speed_noise = speed_noise if speed_noise is not None else ChannelNoise(0.0)
+        self.electrical_regressors: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+        self.electrical_value = math.nan
+        self.mechanical_regressors: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+        self.mechanical_value = math.nan
+        self._steps = -1  # steps into the open window; -1: none open
+        self._current_start = self._current_last = self._speed_start = self._speed_last = math.nan
+        self._current_integral = self._speed_integral = self._voltage_integral = 0.0
+        self._voltage = math.nan
+        # noise: variance of the integrals (sum of (trapezoid weight)^2 * variance) and of the end readings
+        self._current_integral_var = self._speed_integral_var = 0.0
+        self._current_start_var = self._current_end_var = self._speed_start_var = self._speed_end_var = 0.0
+
+    def reset(self) -> None:
+        """Drop the open window."""
+        self._steps = -1
+
+    def push(self, current: float, speed: float, voltage: float, continuous: bool = True) -> bool:
+        """One step's readings (A, rad/s, V; voltage nan when not measured); True when a window closes here."""
+        if math.isnan(current) or math.isnan(speed) or math.isinf(current) or math.isinf(speed):
+            self._steps = -1
+            return False
+        if self._steps < 0 or not continuous:
+            self._open(current, speed, voltage)
+            return False
+        t, half = self.step, 0.5 * self.step
+        self._current_integral += half * (self._current_last + current)
+        self._speed_integral += half * (self._speed_last + speed)
+        self._voltage_integral += t * self._voltage
+        self._current_last, self._speed_last, self._voltage = current, speed, voltage
+        self._steps += 1
+        var_i, var_w = self.current_noise.variance(current), self.speed_noise.variance(speed)
+        if self._steps < self.length:  # an inner reading: trapezoid weight T
+            self._current_integral_var += t * t * var_i
+            self._speed_integral_var += t * t * var_w
+            return False
+        self._current_integral_var += half * half * var_i
+        self._speed_integral_var += half * half * var_w
+        self._current_end_var, self._speed_end_var = var_i, var_w
+        span = self.span
+        self.electrical_regressors = electrical_row(self._current_start, current, self._current_integral,
+                                                    self._speed_integral, span)
+        self.electrical_value = self._voltage_integral / span  # nan if any voltage was missing
+        self.mechanical_regressors = mechanical_row(self._current_integral, self._speed_integral, span)
+        self.mechanical_value = (speed - self._speed_start) / span
+        self._steps = -1  # the next window begins at the next reading: no reading shared
+        return True
+
+    def _open(self, current: float, speed: float, voltage: float) -> None:
+        self._steps = 0
+        self._current_start = self._current_last = current
+        self._speed_start = self._speed_last = speed
+        self._voltage = voltage
+        half = 0.5 * self.step
+        self._current_start_var = self.current_noise.variance(current)
+        self._speed_start_var = self.speed_noise.variance(speed)
+        self._current_integral_var = half * half * self._current_start_var
+        self._speed_integral_var = half * half * self._speed_start_var
+        self._current_integral = self._speed_integral = self._voltage_integral = 0.0
+
+    def electrical_variance(self, theta: Sequence[float]) -> float:
+        """Variance of the last electrical row's residual that the channels' noise causes, at theta_e = ``theta``.
+
+        U is taken as exact (a drive reports its own PWM command); the current
+        readings enter through R * mean I and L * (I_b - I_a) / span, the
+        speed readings through kE * mean omega.  The end readings appear in
+        both the mean and the difference (weight T/2 and +-1), hence the cross term.
+        """
+        span2 = self.span * self.span
+        r, l, ke = theta[0], theta[1], theta[2]
+        var_mean_i = self._current_integral_var / span2
+        var_diff_i = (self._current_start_var + self._current_end_var) / span2
+        cov = 0.5 * self.step * (self._current_end_var - self._current_start_var) / span2
+        var_mean_w = self._speed_integral_var / span2
+        return r * r * var_mean_i + l * l * var_diff_i + 2.0 * r * l * cov + ke * ke * var_mean_w
+
+    def mechanical_variance(self, theta: Sequence[float]) -> float:
+        """Variance of the last mechanical row's residual that the channels' noise causes, at theta_m = ``theta``.
+
+        The speed end readings enter the value (omega_b - omega_a) / span and,
+        with weight T/2, the regressor -mean omega; the current readings
+        enter (kM/J) * mean I.
+        """
+        span2 = self.span * self.span
+        a, b = theta[0], theta[1]
+        var_value = (self._speed_start_var + self._speed_end_var) / span2
+        var_mean_w = self._speed_integral_var / span2
+        var_mean_i = self._current_integral_var / span2
+        # residual = value - a*mean I + b*mean omega; cov(value, mean omega) from the shared end readings
+        cov = 0.5 * self.step * (self._speed_end_var - self._speed_start_var) / span2
+        return var_value + b * b * var_mean_w + 2.0 * b * cov + a * a * var_mean_i
+
+
+class RecursiveLeastSquares:
+    """theta of y = phi . theta + e, updated one row at a time, with forgetting and an excitation test.
+
+    ``initial`` is theta before any row, ``initial_variance`` the diagonal of
+    its covariance P.  Rows weighted by the inverse variance of their error
+    (``Window.electrical_variance``, ``Window.mechanical_variance``) make P the covariance
+    of theta itself; with weight 1, P times ``residual_variance`` is.
+    ``forgetting`` (lambda, 0 < lambda <= 1) discounts a row by lambda per
+    later row: a memory of about 1/(1 - lambda) rows.  See the module
+    docstring for ``min_excitation`` and holding.
+    """
+
+    def __init__(self, initial: Sequence[float], initial_variance: Sequence[float], forgetting: float = 1.0,
+                 min_excitation: float = DEFAULT_MIN_EXCITATION):
+        n = len(initial)
+        if n < 1 or len(initial_variance) != n:
+            raise ValueError(f"need one initial variance per parameter; got {n} parameters and "
+                             f"{len(initial_variance)} variances")
+        if not 0.0 < forgetting <= 1.0:
+            raise ValueError(f"the forgetting factor must be in (0, 1]; got {forgetting}")
+        if not 0.0 <= min_excitation < 1.0:
+            raise ValueError(f"min_excitation must be in [0, 1); got {min_excitation}")
+        if not all(v > 0.0 for v in initial_variance):
+            raise ValueError(f"initial variances must be positive; got {list(initial_variance)}")
+        self.n = n
+        self.forgetting = forgetting
+        self.min_excitation = min_excitation
+        self.theta: list[float] = [float(v) for v in initial]
+        self.covariance: list[list[float]] = [[float(initial_variance[i]) if i == j else 0.0 for j in range(n)]
+                                              for i in range(n)]
+        self.information: list[list[float]] = [[0.0] * n for _ in range(n)]
+        self.excited = False
+        self.updates = 0
+        self._cost = 0.0  # forgotten sum of w * e_prior * e_posterior: the weighted squared residuals
+        self._count = 0.0  # forgotten number of rows that updated theta
+
+    def update(self, phi: Sequence[float], y: float, weight: float = 1.0) -> bool:
+        """One row; returns ``excited``: True if theta and P were updated, False if held.
+
+        A row with a non-finite entry or a weight that is not positive is ignored (returns False).
+        """
+        n, lam = self.n, self.forgetting
+        if not (weight > 0.0 and math.isfinite(weight) and math.isfinite(y)) \
+                or not all(math.isfinite(v) for v in phi) or len(phi) != n:
+            return False
+        info = self.information
+        for i in range(n):
+            row = info[i]
+            for j in range(n):
+                row[j] = lam * row[j] + weight * phi[i] * phi[j]
+        self.excited = _least_scaled_eigenvalue_above(info, self.min_excitation)
+        if not self.excited:
+            return False
+        p, theta = self.covariance, self.theta
+        p_phi = [sum(p[i][j] * phi[j] for j in range(n)) for i in range(n)]
+        denominator = lam / weight + sum(phi[i] * p_phi[i] for i in range(n))
+        error = y - sum(phi[i] * theta[i] for i in range(n))
+        gain = [v / denominator for v in p_phi]
+        for i in range(n):
+            theta[i] += gain[i] * error
+        for i in range(n):  # the upper triangle, mirrored: P stays symmetric to rounding
+            for j in range(i, n):
+                v = (p[i][j] - gain[i] * p_phi[j]) / lam
+                p[i][j] = v
+                p[j][i] = v
+        posterior = y - sum(phi[i] * theta[i] for i in range(n))
+        self._cost = lam * self._cost + weight * error * posterior
+        self._count = lam * self._count + 1.0
+        self.updates += 1
+        return True
+
+    @property
+    def residual_variance(self) -> float:
+        """The forgotten mean of the weighted squared residuals, per degree of freedom (nan before n + 1 rows)."""
+        dof = self._count - self.n
+        return self._cost / dof if dof > 0.0 else math.nan
+
+    def standard_errors(self) -> list[float]:
+        """sqrt of P's diagonal: theta's standard errors when rows are weighted by their inverse variance."""
+        return [math.sqrt(max(self.covariance[i][i], 0.0)) for i in range(self.n)]
+
+
+def _least_scaled_eigenvalue_above(matrix: list[list[float]], bound: float) -> bool:
+    """Whether D^-1/2 M D^-1/2 - bound*I is positive definite, D = diag(M): Cholesky succeeds.
+
+    D^-1/2 M D^-1/2 has unit diagonal (the cosines between the regressor
+    columns); its least eigenvalue is 0 when a column is a combination of
+    the others, 1 when they are orthogonal.
+    """
+    n = len(matrix)
+    scale = [0.0] * n
+    for i in range(n):
+        d = matrix[i][i]
+        if not d > 0.0:
+            return False
+        scale[i] = 1.0 / math.sqrt(d)
+    lower = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            s = matrix[i][j] * scale[i] * scale[j] - (bound if i == j else 0.0)
+            for k in range(j):
+                s -= lower[i][k] * lower[j][k]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                lower[i][i] = math.sqrt(s)
+            else:
+                lower[i][j] = s / lower[j][j]
+    return True
