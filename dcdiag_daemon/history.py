@@ -2,23 +2,29 @@
 
 Every raise and clear of a fault is appended as one JSON line to
 ``history.jsonl`` in the state directory, then flushed and ``os.fsync``-ed
-before :meth:`FaultHistory.append` returns. When the file would grow past
+before ``FaultHistory.append`` returns. When the file would grow past
 ``max_bytes`` it is rotated: ``history.jsonl`` becomes ``history.jsonl.1``,
 ``.1`` becomes ``.2``, ... and the oldest beyond ``backups`` is deleted.
 
-At start-up :meth:`FaultHistory.recent` reads the last events back across
+At start-up ``FaultHistory.recent`` reads the last events back across
 the rotated files. A line cut short by a crash mid-write (or zero-filled by
 the file system after a power loss) is skipped and counted, never fatal; the
 next append first ends such a torn line so it cannot swallow a good record.
 
-One line, as written::
+Two records as the daemon writes them (``--demo``; one line each, broken
+here)::
 
-    {"timestamp": "2024-05-01T12:00:00.000Z", "drive": "x-axis", "node_id": 3,
-     "fault": "winding_resistance", "action": "raise", "metric": 7.81,
-     "message": "criterion above threshold"}
+    {"timestamp":"2026-12-15T21:45:32.486Z","drive":"y-axis","node_id":2,"fault":"unidentifiable",
+     "action":"raise","metric":-1.298921498492561,
+     "message":"RAISE y-axis (node 2) unidentifiable: eq. 19 value -1.299 <= gamma 0.515"}
+    {"timestamp":"2026-12-15T21:45:33.738Z","drive":"y-axis","node_id":2,"fault":"unidentifiable",
+     "action":"clear","metric":0.7438648331663689,"message":"CLEAR y-axis (node 2) unidentifiable"}
 
-(on one line). The caller supplies the wall-clock timestamp; nothing here
-reads a clock.
+``fault`` is a ``FaultKind`` label (``unidentifiable``, ``measuring_system``,
+``limit_exceeded``, ``no_data``, ``bus``); ``metric`` is the value of the step
+that decided the event (for ``unidentifiable`` its eq. 19 value; null where
+that is -inf, a stalled drive); ``message`` is the line the journal shows.
+The caller supplies the wall-clock timestamp; nothing here reads a clock.
 """
 
 from __future__ import annotations
@@ -31,31 +37,17 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Optional, Union
-
-__all__ = [
-    "DEFAULT_STATE_DIRECTORY",
-    "HISTORY_FILENAME",
-    "RAISE",
-    "CLEAR",
-    "HistoryRecord",
-    "FaultHistory",
-    "state_directory",
-    "utc_timestamp",
-]
+from typing import Any
 
 log = logging.getLogger(__name__)
 
-#: Where the history lives when ``$STATE_DIRECTORY`` is unset; the unit's
-#: ``StateDirectory=dcdiag-daemon`` gives the same path under systemd.
 DEFAULT_STATE_DIRECTORY = "/var/lib/dcdiag-daemon"
+"""Where the history lives when ``$STATE_DIRECTORY`` is unset; the unit's
+``StateDirectory=dcdiag-daemon`` gives the same path under systemd."""
 HISTORY_FILENAME = "history.jsonl"
 RAISE = "raise"
 CLEAR = "clear"
 _ACTIONS = (RAISE, CLEAR)
-
-PathLike = Union[str, "os.PathLike[str]"]
-
 
 def state_directory(environ: Mapping[str, str] = os.environ) -> Path:
     """The directory for the history: ``$STATE_DIRECTORY`` or the default.
@@ -71,7 +63,7 @@ def state_directory(environ: Mapping[str, str] = os.environ) -> Path:
 def utc_timestamp(when: datetime) -> str:
     """ISO 8601 UTC with milliseconds and ``Z``: ``2024-05-01T12:00:00.123Z``.
 
-    *when* must be timezone-aware (e.g. ``datetime.now(timezone.utc)``).
+    ``when`` must be timezone-aware (e.g. ``datetime.now(timezone.utc)``).
     """
     if when.tzinfo is None or when.utcoffset() is None:
         raise ValueError(f"timestamp {when!r} has no time zone; pass an aware datetime")
@@ -92,14 +84,12 @@ def _parse_utc(text: str) -> datetime:
 class HistoryRecord:
     """One raise or clear of a fault on one drive.
 
-    :param timestamp: wall-clock time, ISO 8601 in UTC (see :func:`utc_timestamp`).
-    :param drive: the drive's name from its profile.
-    :param node_id: the drive's node id on the bus.
-    :param fault: the fault kind, e.g. ``"winding_resistance"``.
-    :param action: :data:`RAISE` or :data:`CLEAR`.
-    :param metric: the value that decided it, or None. JSON has no NaN or
-        infinity: a non-finite metric is stored, and read back, as None.
-    :param message: free text for people.
+    ``timestamp`` is the wall-clock time, ISO 8601 in UTC (``utc_timestamp``);
+    ``drive`` and ``node_id`` are the profile's; ``fault`` is the fault kind's
+    label, e.g. ``"unidentifiable"``; ``action`` is RAISE or CLEAR;
+    ``metric`` is the value that decided it, or None (JSON has no NaN or
+    infinity: a non-finite metric is stored, and read back, as None);
+    ``message`` is free text for people.
     """
 
     timestamp: str
@@ -107,7 +97,7 @@ class HistoryRecord:
     node_id: int
     fault: str
     action: str
-    metric: Optional[float]
+    metric: float | None
     message: str
 
     def __post_init__(self) -> None:
@@ -149,18 +139,18 @@ class HistoryRecord:
 
 
 class FaultHistory:
-    """Append-only, size-rotated, fsync-ed JSON-lines history in *directory*.
+    """Append-only, size-rotated, fsync-ed JSON-lines history in ``directory``.
 
-    :param directory: created if missing (under systemd: ``$STATE_DIRECTORY``).
-    :param max_bytes: rotate before a write would make the current file
-        larger than this; one record larger than it still gets a file alone.
-    :param backups: how many rotated files to keep (``history.jsonl.1`` ..
-        ``.N``); 0 keeps only the current file.
+    ``directory`` is created if missing (under systemd: ``$STATE_DIRECTORY``).
+    The current file is rotated before a write would make it larger than
+    ``max_bytes``; one record larger than that still gets a file alone.
+    ``backups`` rotated files are kept (``history.jsonl.1`` .. ``.N``); 0
+    keeps only the current file.
 
     Not thread-safe: one writer (the daemon loop) per directory.
     """
 
-    def __init__(self, directory: PathLike, *, max_bytes: int = 1024 * 1024,
+    def __init__(self, directory: str | os.PathLike[str], *, max_bytes: int = 1024 * 1024,
                  backups: int = 5, filename: str = HISTORY_FILENAME) -> None:
         if max_bytes <= 0:
             raise ValueError(f"max_bytes must be positive, got {max_bytes}")
@@ -170,9 +160,8 @@ class FaultHistory:
         self.max_bytes = max_bytes
         self.backups = backups
         self.filename = filename
-        #: Lines skipped as unreadable by the last :meth:`recent` call.
-        self.skipped_lines = 0
-        self._fd: Optional[int] = None
+        self.skipped_lines = 0  # lines skipped as unreadable by the last ``recent``
+        self._fd: int | None = None
         self._size = 0
 
     # -- paths ---------------------------------------------------------------
@@ -190,7 +179,7 @@ class FaultHistory:
     # -- writing -------------------------------------------------------------
 
     def append(self, event: HistoryRecord) -> None:
-        """Write *event* as one line and fsync it before returning.
+        """Write ``event`` as one line and fsync it before returning.
 
         Raises OSError if the disk refuses (full, read-only): the caller
         decides whether that is fatal.
@@ -261,10 +250,10 @@ class FaultHistory:
     # -- reading -------------------------------------------------------------
 
     def recent(self, n: int) -> list[HistoryRecord]:
-        """The last *n* events across the rotated files, oldest first.
+        """The last ``n`` events across the rotated files, oldest first.
 
         Unreadable lines (torn, zero-filled, not an event) are skipped and
-        counted in :attr:`skipped_lines`; a missing file is no error, and a
+        counted in ``skipped_lines``; a missing file is no error, and a
         file that cannot be read (permissions, I/O error) is logged and
         skipped. Never raises OSError: safe to call at start-up.
         """

@@ -20,7 +20,7 @@ Typical use by the daemon loop::
     notifier.stopping()
 
 A failed send (systemd gone, socket removed) never raises: it is counted in
-:attr:`Notifier.send_errors` and logged once.
+``Notifier.send_errors`` and logged once.
 """
 
 from __future__ import annotations
@@ -30,12 +30,6 @@ import os
 import socket
 import time
 from collections.abc import Mapping, MutableMapping
-from typing import Optional
-
-__all__ = [
-    "Notifier",
-    "WatchdogPacer",
-]
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +38,7 @@ _ENV_WATCHDOG_USEC = "WATCHDOG_USEC"
 _ENV_WATCHDOG_PID = "WATCHDOG_PID"
 
 
-def _socket_address(value: str) -> Optional[str]:
+def _socket_address(value: str) -> str | None:
     """Map a ``$NOTIFY_SOCKET`` value to an AF_UNIX address, or None if unusable.
 
     ``@name`` is the abstract socket ``\\0name``; otherwise an absolute path.
@@ -65,14 +59,13 @@ def _monotonic_usec() -> int:
 class Notifier:
     """Sends sd_notify messages to one socket; a no-op without one.
 
-    :param address: the AF_UNIX address (a path, or ``"\\0name"`` for the
-        abstract namespace), or None to do nothing.
+    ``address`` is the AF_UNIX address (a path, or ``"\\0name"`` for the
+    abstract namespace), or None to do nothing.
     """
 
-    def __init__(self, address: Optional[str]) -> None:
+    def __init__(self, address: str | None) -> None:
         self._address = address
-        #: Number of datagrams that could not be sent.
-        self.send_errors = 0
+        self.send_errors = 0  # datagrams that could not be sent
 
     @classmethod
     def from_environment(
@@ -83,7 +76,7 @@ class Notifier:
     ) -> "Notifier":
         """Build from ``$NOTIFY_SOCKET``; disabled when it is unset or empty.
 
-        ``unset_environment=True`` removes ``NOTIFY_SOCKET`` from *environ*
+        ``unset_environment=True`` removes ``NOTIFY_SOCKET`` from ``environ``
         (which must then be mutable) so that child processes do not inherit
         it, like sd_notify(3)'s ``unset_environment``. (Under
         ``NotifyAccess=main`` systemd ignores children's messages anyway.)
@@ -110,7 +103,7 @@ class Notifier:
         """Send ``KEY=VALUE`` assignments in one datagram.
 
         Returns True if the datagram was sent, False when disabled or when the
-        send failed (counted in :attr:`send_errors`, logged the first time).
+        send failed (counted in ``send_errors``, logged the first time).
         """
         if self._address is None or not assignments:
             return False
@@ -131,7 +124,7 @@ class Notifier:
             return False
         return True
 
-    def ready(self, status: Optional[str] = None) -> bool:
+    def ready(self, status: str | None = None) -> bool:
         """``READY=1``: start-up (or a reload) is complete. Optional STATUS=."""
         if status is None:
             return self.notify("READY=1")
@@ -144,12 +137,12 @@ class Notifier:
         """
         return self.notify(_status_assignment(text))
 
-    def reloading(self, monotonic_usec: Optional[int] = None) -> bool:
+    def reloading(self, monotonic_usec: int | None = None) -> bool:
         """``RELOADING=1`` with ``MONOTONIC_USEC=`` (CLOCK_MONOTONIC, in µs).
 
         systemd >= 253 requires MONOTONIC_USEC= beside RELOADING=1 for
-        ``Type=notify-reload``; 252 ignores it. Send :meth:`ready` when the
-        reload is done. *monotonic_usec* defaults to the clock now.
+        ``Type=notify-reload``; 252 ignores it. Send ``ready`` when the
+        reload is done. ``monotonic_usec`` defaults to the clock now.
         """
         if monotonic_usec is None:
             monotonic_usec = _monotonic_usec()
@@ -176,20 +169,19 @@ class WatchdogPacer:
     ``WATCHDOG_USEC`` µs. The loop pings at half that, and only while it is
     healthy, so a hung or sick loop is restarted. The pacer never reads a
     clock: the loop passes its own monotonic time (seconds) to
-    :meth:`maybe_ping`.
+    ``maybe_ping``.
 
-    :param notifier: where pings go.
-    :param watchdog_usec: the watchdog timeout in µs, or None (disabled).
+    Pings go to ``notifier``; ``watchdog_usec`` is the watchdog timeout in
+    µs, or None (disabled).
     """
 
-    def __init__(self, notifier: Notifier, watchdog_usec: Optional[int]) -> None:
+    def __init__(self, notifier: Notifier, watchdog_usec: int | None) -> None:
         if watchdog_usec is not None and watchdog_usec <= 0:
             raise ValueError(f"watchdog_usec must be positive, got {watchdog_usec}")
         self._notifier = notifier
         self._timeout_usec = watchdog_usec if notifier.enabled else None
-        self._last_ping: Optional[float] = None
-        #: Pings sent (or attempted) so far.
-        self.pings = 0
+        self._last_ping: float | None = None
+        self.pings = 0  # sent (or attempted) so far
 
     @classmethod
     def from_environment(
@@ -197,12 +189,12 @@ class WatchdogPacer:
         notifier: Notifier,
         environ: Mapping[str, str] = os.environ,
         *,
-        pid: Optional[int] = None,
+        pid: int | None = None,
     ) -> "WatchdogPacer":
         """Read ``$WATCHDOG_USEC`` and ``$WATCHDOG_PID`` (sd_watchdog_enabled(3)).
 
         Disabled when WATCHDOG_USEC is unset, not a positive integer, or when
-        WATCHDOG_PID is set to a process other than *pid* (default: ours),
+        WATCHDOG_PID is set to a process other than ``pid`` (default: ours),
         i.e. the variables were inherited from a parent that is the real
         service.
         """
@@ -236,16 +228,16 @@ class WatchdogPacer:
         return self._timeout_usec is not None
 
     @property
-    def timeout(self) -> Optional[float]:
+    def timeout(self) -> float | None:
         """The watchdog timeout in seconds (WATCHDOG_USEC), or None."""
         return None if self._timeout_usec is None else self._timeout_usec / 1e6
 
     @property
-    def interval(self) -> Optional[float]:
+    def interval(self) -> float | None:
         """Seconds between pings: half the timeout, or None when disabled."""
         return None if self._timeout_usec is None else self._timeout_usec / 2e6
 
-    def time_until_due(self, now: float) -> Optional[float]:
+    def time_until_due(self, now: float) -> float | None:
         """Seconds until the next ping is due (0 if due now); None if disabled.
 
         Useful to cap the loop's wait so it wakes up in time to ping.
@@ -258,9 +250,9 @@ class WatchdogPacer:
         return max(0.0, self._last_ping + interval - now)
 
     def maybe_ping(self, now: float, healthy: bool) -> bool:
-        """Ping if enabled, *healthy*, and half the timeout has passed.
+        """Ping if enabled, ``healthy``, and half the timeout has passed.
 
-        The first healthy call pings at once. *now* is a monotonic time in
+        The first healthy call pings at once. ``now`` is a monotonic time in
         seconds. Returns True when a ping was sent. A failed send still
         counts as the ping of this interval (the notifier logs it); the
         next one is tried an interval later.

@@ -7,16 +7,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from dcdiag_daemon.core.criterion import (
-    Criterion,
-    Verdict,
+from dcdiag_daemon.core.criterion import Criterion, Verdict
+from dcdiag_daemon.core.criterion_arrays import (
+    evaluate_array,
     observability_matrix,
     observability_rank,
     previous_plan,
     rank_criterion,
     window_minimum,
 )
-from dcdiag_daemon.core.model import discrete_state_matrix
+from dcdiag_daemon.core.model_arrays import discrete_state_matrix
 
 from .conftest import ISERMANN, make_profile
 
@@ -118,7 +118,7 @@ def test_verdict_rules(w, w_star, before):
 def test_vectorised_evaluation_equals_scalar(pairs):
     c = Criterion.from_profile(make_profile(omega_min=OMEGA_MIN))
     w, w_star = np.array(pairs, dtype=float).T
-    verdicts, values = c.evaluate_array(w, w_star, previous_plan(w_star))
+    verdicts, values = evaluate_array(c, w, w_star, previous_plan(w_star))
     before = None
     for (a, b), v, x in zip(pairs, verdicts, values):
         verdict, value = c.evaluate(a, b, before)

@@ -5,14 +5,13 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from dcdiag_daemon.core.model import (
+from dcdiag_daemon.core.model import det_state_matrix, load_torque_from_plan
+from dcdiag_daemon.core.model_arrays import (
     continuous_matrices,
-    det_state_matrix,
     det_state_matrix_array,
     det_state_matrix_squared,
     discrete_input_matrix,
     discrete_state_matrix,
-    load_torque_from_plan,
 )
 from dcdiag_daemon.core.profile import MotorParameters
 

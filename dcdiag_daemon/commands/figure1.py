@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 
-from ..core.model import det_state_matrix_array, det_state_matrix_squared
+from ..core.model_arrays import det_state_matrix_array, det_state_matrix_squared
 from ..core.profile import DriveProfile
 from ..exitcodes import EXIT_FAILURE, EXIT_OK
 from ..profiles import load_profile

@@ -12,7 +12,7 @@ working object".  ``calibrate`` does that for one profile:
   graded severity outside the bands (``core.fault_cases``), starting at
   a random time of the run;
 * every run is judged as the live daemon judges it (``core.judging``: the
-  verdicts and eq. 19 values of ``Criterion.evaluate_array`` with the
+  verdicts and eq. 19 values of ``evaluate_array`` with the
   previous step's plan, then the ``Debouncer``'s m-of-n raise and
   n-in-a-row clear over the judged steps, ``debounce``);
 * gamma is put between the two: by default the largest gamma at which no

@@ -1,4 +1,4 @@
-"""The identifiability criteria: rank (eq. 7) and the decision criterion (eq. 19).
+"""The decision criterion of eq. 19, step by step: the per-step path, compiled (setup.py).
 
 Eq. 19:  min_k det(A~_k)^n * det(C_k) > gamma,  n = 3.
 
@@ -32,6 +32,10 @@ A REVERSAL step linearises across omega = 0, where eq. 20 is undefined; its
 value would be large and positive and look healthy, so it is not evaluated.
 A drive that decelerates towards rest (|w| >= omega_min, |w*| < omega_min)
 is evaluated as usual.
+
+The same verdicts and values over arrays of steps (replay, calibration), and
+the rank criterion of eq. 7, are in ``core.criterion_arrays`` (plain Python,
+numpy); tests check that they agree with ``Criterion.evaluate`` step by step.
 """
 
 from __future__ import annotations
@@ -42,15 +46,9 @@ from enum import IntEnum
 from math import isfinite
 from typing import Final
 
-import numpy as np
-
 from .measuring import det_c_lower
-from .model import N_STATES, det_state_matrix, det_state_matrix_array
+from .model import N_STATES, det_state_matrix
 from .profile import DriveProfile, MotorParameters
-
-RANK_RTOL = 1e-9
-"""Eq. 7 counts a singular value as non-zero when it exceeds RANK_RTOL times the largest."""
-
 
 class Verdict(IntEnum):
     """What a step's inputs allow the criterion to say; see the module table."""
@@ -79,34 +77,6 @@ _REVERSAL: Final = Verdict.REVERSAL
 _INVALID: Final = Verdict.INVALID
 _NAN: Final = math.nan
 _MINUS_INF: Final = -math.inf
-
-
-def observability_matrix(a: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """[C^T, A^T C^T, (A^T)^2 C^T, ..., (A^T)^(n-1) C^T] of eq. 7."""
-    a = np.asarray(a, dtype=float)
-    c = np.asarray(c, dtype=float)
-    n = a.shape[0]
-    if a.shape != (n, n):
-        raise ValueError(f"state matrix A must be square; got shape {a.shape}")
-    if c.ndim != 2 or c.shape[1] != n:
-        raise ValueError(f"measurement matrix C must have {n} columns; got shape {c.shape}")
-    blocks = [c.T]
-    for _ in range(n - 1):
-        blocks.append(a.T @ blocks[-1])
-    return np.hstack(blocks)
-
-
-def observability_rank(a: np.ndarray, c: np.ndarray, rtol: float = RANK_RTOL) -> int:
-    """The rank of eq. 7, counting singular values above rtol * the largest."""
-    s = np.linalg.svd(observability_matrix(a, c), compute_uv=False)
-    if s.size == 0 or s[0] == 0.0:
-        return 0
-    return int(np.count_nonzero(s > rtol * s[0]))
-
-
-def rank_criterion(a: np.ndarray, c: np.ndarray, rtol: float = RANK_RTOL) -> bool:
-    """Eq. 7: the drive is observable / identifiable at this step when the rank is n."""
-    return observability_rank(a, c, rtol) == np.asarray(a).shape[0]
 
 
 @dataclass(frozen=True)
@@ -157,54 +127,6 @@ class Criterion:
             return verdict, _MINUS_INF
         return verdict, _NAN
 
-    def verdicts(self, w_measured, w_planned, w_planned_before=None) -> np.ndarray:
-        """The verdicts of many steps, as an int8 array of ``Verdict`` values.
-
-        ``w_planned_before`` defaults to ``w_planned``, as for ``verdict``
-        (use ``previous_plan`` for consecutive steps).
-        """
-        w = np.asarray(w_measured, dtype=float)
-        w_star = np.asarray(w_planned, dtype=float)
-        before = w_star if w_planned_before is None else np.asarray(w_planned_before, dtype=float)
-        moving = np.abs(w) >= self.omega_min
-        commanded = np.abs(w_star) >= self.omega_min
-        reversal = moving & commanded & ((w > 0.0) != (w_star > 0.0))
-        out = np.full(np.broadcast(w, w_star, before).shape, Verdict.EVALUATED, dtype=np.int8)
-        out[reversal] = Verdict.REVERSAL
-        out[~moving & commanded] = Verdict.STALLED
-        out[~moving & commanded & ~(np.abs(before) >= self.omega_min)] = Verdict.STARTING
-        out[~moving & ~commanded] = Verdict.STANDSTILL
-        out[~(np.isfinite(w) & np.isfinite(w_star))] = Verdict.INVALID
-        return out
-
-    def evaluate_array(self, w_measured, w_planned, w_planned_before=None) -> tuple[np.ndarray, np.ndarray]:
-        """(verdicts, eq. 19 values) of many steps; agrees with ``evaluate`` step by step."""
-        verdicts = self.verdicts(w_measured, w_planned, w_planned_before)
-        det_a = det_state_matrix_array(self.motor, self.step, w_measured, w_planned)
-        with np.errstate(over="ignore", invalid="ignore"):  # only where not EVALUATED
-            values = np.where(verdicts == Verdict.EVALUATED, det_a**N_STATES * self.det_c, np.nan)
-        values[verdicts == Verdict.STALLED] = -np.inf
-        return verdicts, values
-
     def identifiable(self, minimum: float) -> bool:
         """The decision of eq. 19 for a window's minimum: min > gamma."""
         return minimum > self.gamma
-
-
-def previous_plan(w_planned: np.ndarray) -> np.ndarray:
-    """omega*(k) for each step k of consecutive steps along the last axis; the first takes its own."""
-    w_planned = np.asarray(w_planned, dtype=float)
-    return np.concatenate([w_planned[..., :1], w_planned[..., :-1]], axis=-1)
-
-
-def window_minimum(values: np.ndarray, window: int) -> np.ndarray:
-    """The minimum of eq. 19 over each run of ``window`` consecutive judged values.
-
-    Element j is min(values[j : j + window]); the input holds judged steps only.
-    """
-    values = np.asarray(values, dtype=float)
-    if window < 1:
-        raise ValueError(f"window must be at least 1 step; got {window}")
-    if values.size < window:
-        return np.empty(0)
-    return np.lib.stride_tricks.sliding_window_view(values, window).min(axis=-1)

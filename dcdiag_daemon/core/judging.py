@@ -3,7 +3,7 @@
 The live path judges one step at a time (``Criterion.evaluate`` and the
 ``Debouncer`` of ``core.decision``); calibration judges thousands of runs of
 thousands of steps, so it does the same on arrays: the eq. 19 verdicts of
-``Criterion.evaluate_array``, the m-of-n raise and n-in-a-row clear over the
+``core.criterion_arrays.evaluate_array``, the m-of-n raise and n-in-a-row clear over the
 judged steps (``debounce``), and the search for c_run, the least gamma at
 which a run raises (``window_threshold``).  ``tests/test_calibration.py``
 checks these against the step-by-step objects.
@@ -15,7 +15,8 @@ import math
 
 import numpy as np
 
-from .criterion import Criterion, Verdict, previous_plan
+from .criterion import Criterion, Verdict
+from .criterion_arrays import evaluate_array, previous_plan
 from .profile import DecisionSettings
 
 
@@ -27,7 +28,7 @@ def judge(criterion: Criterion, speed: np.ndarray, planned: np.ndarray) -> tuple
     passes it; the first step has none (``previous_plan``).
     """
     planned = np.asarray(planned, dtype=float)
-    verdicts, values = criterion.evaluate_array(speed, planned, previous_plan(planned))
+    verdicts, values = evaluate_array(criterion, speed, planned, previous_plan(planned))
     return verdicts <= Verdict.STALLED, values
 
 
