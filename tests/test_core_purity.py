@@ -26,6 +26,8 @@ ALLOWED = {
     "numpy",
 }
 """Computing, never touching the world: no file, clock, process, thread, socket or terminal."""
+ERRORS = "dcdiag_daemon.errors"
+"""The exception tree: above the core in the package, beneath everything in fact (it imports nothing)."""
 FORBIDDEN_CALLS = {"open", "print", "input", "breakpoint", "exec", "eval", "__import__"}
 FORBIDDEN_NUMPY = {"load", "save", "savez", "savez_compressed", "loadtxt", "savetxt", "genfromtxt", "fromfile",
                    "tofile", "memmap", "datetime64"}
@@ -72,7 +74,7 @@ def io_calls(source: str) -> list[str]:
 
 
 def allowed(name: str) -> bool:
-    if name == "dcdiag_daemon.core" or name.startswith("dcdiag_daemon.core."):
+    if name == "dcdiag_daemon.core" or name.startswith("dcdiag_daemon.core.") or name == ERRORS:
         return True
     return name in ALLOWED or name.split(".")[0] == "numpy"
 
@@ -122,7 +124,12 @@ def test_importing_the_whole_core_loads_nothing_above_it():
         "import sys, pkgutil, importlib, dcdiag_daemon.core as core\n"
         "for m in pkgutil.walk_packages(core.__path__, 'dcdiag_daemon.core.'): importlib.import_module(m.name)\n"
         "print(' '.join(sorted(n for n in sys.modules if n.split('.')[0] in ('can', 'rich', 'yaml', 'cantools')\n"
-        "    or (n.startswith('dcdiag_daemon.') and not n.startswith('dcdiag_daemon.core')))))\n"
+        f"    or (n.startswith('dcdiag_daemon.') and not n.startswith('dcdiag_daemon.core') and n != {ERRORS!r}))))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_the_exception_tree_the_core_may_raise_imports_nothing():
+    path = CORE.parent / "errors.py"
+    assert [name for _, name in imported(path.read_text(encoding="utf-8"), ERRORS)] == ["__future__"]
