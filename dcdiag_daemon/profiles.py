@@ -1,17 +1,19 @@
 """Loading drive profiles (``drives/*.yaml``): validate once, at the edge.
 
 Every error names the file, the key and what was expected; unknown keys are
-errors, so a misspelt key can never silently fall back to a default.
+errors (with the nearest known key as a suggestion), so a misspelt key can
+never silently fall back to a default.  The file is read within bounds
+(yamlfile.py); every number must be finite and normal.
 """
 
 from __future__ import annotations
 
+import difflib
 import math
+import sys
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
-
-import yaml
 
 from .core.measuring import measuring_system_identifiable
 from .core.trajectory import PRESETS
@@ -26,7 +28,8 @@ from .core.profile import (
     Tolerances,
 )
 from .errors import ProfileError
-from .units import UnitError, parse_quantity
+from .units import UnitError, parse_quantity, with_article
+from .yamlfile import load_yaml
 
 PROFILE_SUFFIXES = (".yaml", ".yml")
 
@@ -51,6 +54,9 @@ class _Section:
         self.used.add(name)
         if name not in self.data:
             if default is ...:
+                # a misspelling of it is the likelier mistake than leaving it out
+                for typo in difflib.get_close_matches(name, [str(k) for k in self.data if k not in self.used]):
+                    raise self.error(typo, f"unknown key; did you mean {name}?")
                 raise self.error(name, "is required")
             return default
         return self.data[name]
@@ -70,13 +76,17 @@ class _Section:
         if not (math.isfinite(number) and low_ok and number <= maximum):
             bound = f"{'>' if strict else '>='} {minimum:g}"
             upper = f" and <= {maximum:g}" if math.isfinite(maximum) else ""
-            raise self.error(name, f"expected a {quantity} {bound}{upper} (SI units), got {value!r}")
+            raise self.error(name, f"expected {with_article(quantity)} {bound}{upper} (SI units), "
+                             f"got {_shown(value)}")
+        if number != 0.0 and abs(number) < sys.float_info.min:
+            raise self.error(name, f"{number:g} is below the smallest normal number ({sys.float_info.min:g}): "
+                             "no physical value, and arithmetic on it loses its digits")
         return number
 
     def integer(self, name: str, minimum: int, maximum: int, default: Any = ...) -> int:
         value = self.raw(name, default)
         if isinstance(value, bool) or not isinstance(value, int) or not minimum <= value <= maximum:
-            raise self.error(name, f"expected a whole number from {minimum} to {maximum}, got {value!r}")
+            raise self.error(name, f"expected a whole number from {minimum} to {maximum}, got {_shown(value)}")
         return value
 
     def text(self, name: str, default: Any = ...) -> str:
@@ -88,8 +98,26 @@ class _Section:
     def finish(self) -> None:
         unknown = sorted(set(map(str, self.data)) - self.used)
         if unknown:
-            known = ", ".join(sorted(self.used))
-            raise self.error(unknown[0], f"unknown key; expected one of: {known}")
+            nearest = difflib.get_close_matches(unknown[0], sorted(self.used), n=1)
+            hint = f"did you mean {nearest[0]}?" if nearest else f"expected one of: {', '.join(sorted(self.used))}"
+            raise self.error(unknown[0], f"unknown key; {hint}")
+
+
+def _shown(value: Any) -> str:
+    """``value`` as an error quotes it: a 400-digit number by its size, not its digits."""
+    text = repr(value)
+    return text if len(text) <= 40 else f"{text[:20]}... ({len(text)} characters)"
+
+
+def _factor(value: Any) -> float | None:
+    """A finite float from a YAML number, else None (a bool, text, a number beyond float's range)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:
+        return None
+    return number if math.isfinite(number) else None
 
 
 def _motor(s: _Section) -> MotorParameters:
@@ -111,15 +139,16 @@ def _tolerances(s: _Section) -> Tolerances:
     values: dict[str, Any] = {}
     for name in Tolerances.BANDS:
         value = s.raw(name, getattr(defaults, name))
-        if (not isinstance(value, (list, tuple)) or len(value) != 2
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
-            raise s.error(name, f"expected [low, high] factors, got {value!r}")
-        values[name] = (float(value[0]), float(value[1]))
+        band = [_factor(x) for x in value] if isinstance(value, (list, tuple)) and len(value) == 2 else [None]
+        if None in band:
+            raise s.error(name, f"expected [low, high] finite factors, got {_shown(value)}")
+        values[name] = (band[0], band[1])
     for name in ("copper_tempco", "warm_up"):
         value = s.raw(name, getattr(defaults, name))
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise s.error(name, f"expected a number, got {value!r}")
-        values[name] = float(value)
+        number = _factor(value)
+        if number is None:
+            raise s.error(name, f"expected a finite number, got {_shown(value)}")
+        values[name] = number
     s.finish()
     try:
         return Tolerances(**values)
@@ -179,6 +208,9 @@ def parse_profile(data: Any, source: str, path: Path | None = None) -> DriveProf
     if step >= motor.L / motor.R:
         raise top.error("step", f"expected a step below L/R = {motor.L / motor.R:g} s, where forward "
                         f"Euler's first entry 1 - T*R/L stays positive; got {step:g} s")
+    if motor.kfr > 0.0 and step >= motor.J / motor.kfr:
+        raise top.error("step", f"expected a step below J/kfr = {motor.J / motor.kfr:g} s, where forward "
+                        f"Euler's speed entry 1 - T*kfr/J stays positive; got {step:g} s")
 
     acc = top.section("accuracy")
     accuracy = ChannelAccuracy(*(acc.quantity(k, "ratio", maximum=1.0) for k in ("current", "speed", "position")))
@@ -228,33 +260,28 @@ def parse_profile(data: Any, source: str, path: Path | None = None) -> DriveProf
 
 
 def load_profile(path: str | Path) -> DriveProfile:
-    """One profile file."""
+    """One profile file, read within bounds: a FIFO, a huge file, an alias bomb are errors, not hangs."""
     path = Path(path)
-    source = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as err:
-        raise ProfileError(source, "", f"cannot read: {err.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ProfileError(source, "", f"not valid YAML: {err}") from None
-    return parse_profile(data, source, path)
+    return parse_profile(load_yaml(path), str(path), path)
 
 
 def profile_files(paths: Iterable[str | Path]) -> list[Path]:
     """The profile files named by ``paths``: files as given, folders by suffix, sorted."""
     files: list[Path] = []
     for path in map(Path, paths):
-        if path.is_dir():
-            found = sorted(p for p in path.iterdir() if p.suffix in PROFILE_SUFFIXES and p.is_file())
-            if not found:
-                raise ProfileError(str(path), "", f"folder holds no profile ({', '.join(PROFILE_SUFFIXES)})")
-            files.extend(found)
-        elif path.exists():
-            files.append(path)
-        else:
-            raise ProfileError(str(path), "", "no such file or folder")
+        try:
+            if path.is_dir():
+                # a FIFO or a folder named *.yaml inside is listed, and refused when read
+                found = sorted(p for p in path.iterdir() if p.suffix in PROFILE_SUFFIXES)
+                if not found:
+                    raise ProfileError(str(path), "", f"folder holds no profile ({', '.join(PROFILE_SUFFIXES)})")
+                files.extend(found)
+            elif path.exists():
+                files.append(path)
+            else:
+                raise ProfileError(str(path), "", "no such file or folder")
+        except OSError as err:  # a folder of mode 000, or one on the way to it
+            raise ProfileError(str(path), "", f"cannot read: {err.strerror}") from None
     return files
 
 

@@ -46,23 +46,35 @@ def accepted_units(quantity: str) -> str:
     return ", ".join(units) + hint
 
 
+def with_article(noun: str) -> str:
+    """"a resistance", "an inductance"."""
+    return f"{'an' if noun[:1] in 'aeiou' else 'a'} {noun}"
+
+
 def parse_quantity(value: object, quantity: str) -> float:
     """The value in SI units; raises UnitError saying what was expected."""
     if isinstance(value, bool):
-        raise UnitError(f"expected a number or a {quantity} with a unit, got {value!r}")
-    if isinstance(value, (int, float)):
-        return float(value)
+        raise UnitError(f"expected a number or {with_article(quantity)} with a unit, got {value!r}")
+    if isinstance(value, int):
+        try:
+            return float(value)
+        except OverflowError:  # a whole number of hundreds of digits
+            raise UnitError(f"a number of {len(str(abs(value)))} digits is beyond any {quantity}") from None
+    if isinstance(value, float):
+        return value
     if not isinstance(value, str):
-        raise UnitError(f"expected a number or a {quantity} with a unit, got {value!r}")
+        raise UnitError(f"expected a number or {with_article(quantity)} with a unit, got {value!r}")
     match = _QUANTITY_RE.match(value)
     if not match:
         raise UnitError(f"expected a number and a unit ({accepted_units(quantity)}), got {value!r}")
     number, unit = float(match.group(1)), match.group(2)
     units = QUANTITIES[quantity]
+    if not unit:  # "1e-3": YAML 1.1 reads an exponent without a dot as a string
+        return number
     if unit in units:
         return number * units[unit]
     for prefix, factor in _PREFIXES.items():
         base = unit[len(prefix):]
         if prefix and unit.startswith(prefix) and base in units and base in _PREFIXABLE:
             return number * factor * units[base]
-    raise UnitError(f"unit {unit!r} is not a {quantity}; expected one of: {accepted_units(quantity)}")
+    raise UnitError(f"unit {unit!r} is not {with_article(quantity)}; expected one of: {accepted_units(quantity)}")

@@ -177,7 +177,7 @@ def test_tolerances_are_read_with_the_profile(tmp_path):
     assert (t.J, t.warm_up, t.L, t.kfr) == ((0.5, 1.5), 60.0, (0.95, 1.05), (0.5, 2.0))
     assert load_profile(DRIVES / "x-axis.yaml").tolerances == Tolerances()
     for text, message in [("  Jay: [1, 2]\n", "calibration.Jay: unknown key"),
-                          ("  kfr: 2\n", r"calibration.kfr: expected \[low, high\] factors, got 2"),
+                          ("  kfr: 2\n", r"calibration.kfr: expected \[low, high\] finite factors, got 2"),
                           ("  R: [1.2, 1.1]\n", "calibration: tolerance band R must be 0 < low <= high")]:
         with pytest.raises(ProfileError, match=message):
             load_profile(_profile_with(tmp_path, "calibration:\n" + text))

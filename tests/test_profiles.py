@@ -49,7 +49,7 @@ def test_units_are_converted_to_si(tmp_path):
 @pytest.mark.parametrize(
     "old, new, key, expected",
     [
-        ("L: 6.82 mH", "L: 6.82 V", "motor.L", "is not a inductance"),
+        ("L: 6.82 mH", "L: 6.82 V", "motor.L", "is not an inductance"),
         ("R: 1.52 ohm", "R: -1.52", "motor.R", "expected a resistance > 0"),
         ("R: 1.52 ohm", "R: fast", "motor.R", "expected a number and a unit"),
         ("node_id: 5", "node_id: 200", "node_id", "from 1 to 127"),

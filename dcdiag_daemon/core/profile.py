@@ -165,9 +165,31 @@ EULER_ACCURACY_RATIO = 0.15
 """Forward Euler (eq. 4) keeps the electrical pole error near 1 % only for T <= 0.15 L/R."""
 
 
+PLAUSIBLE_MOTOR = {
+    "R": (1e-3, 1e3, "ohm"),
+    "L": (1e-6, 10.0, "H"),
+    "kE": (1e-4, 100.0, "V*s/rad"),
+    "kM": (1e-4, 100.0, "N*m/A"),
+    "J": (1e-9, 1e3, "kg*m^2"),
+    "kfr": (0.0, 10.0, "N*m*s/rad"),
+}
+"""The ranges (SI) of DC motors from a micro motor to a large industrial one: outside, a unit slipped."""
+TORQUE_CONSTANT_MISMATCH = 0.1
+"""In SI units kE (V*s/rad) and kM (N*m/A) are one constant (power balance); beyond 10 % apart, one is wrong."""
+
+
 def profile_warnings(profile: DriveProfile) -> list[str]:
     """What is valid but unwise in a profile, as sentences for the user."""
     warnings = []
+    for name, (low, high, unit) in PLAUSIBLE_MOTOR.items():
+        value = getattr(profile.motor, name)
+        if not low <= value <= high:
+            warnings.append(f"motor.{name} = {value:g} {unit} is outside {low:g} to {high:g} {unit}, the range of "
+                            "DC motors: is its unit right?")
+    kE, kM = profile.motor.kE, profile.motor.kM
+    if abs(kE - kM) > TORQUE_CONSTANT_MISMATCH * max(kE, kM):
+        warnings.append(f"motor.kE = {kE:g} V*s/rad and motor.kM = {kM:g} N*m/A differ by more than "
+                        f"{TORQUE_CONSTANT_MISMATCH:.0%}; in SI units they are one constant")
     tau = profile.motor.L / profile.motor.R
     if profile.step > EULER_ACCURACY_RATIO * tau:
         warnings.append(
