@@ -25,6 +25,7 @@ COMPILED = [
     "dcdiag_daemon/core/criterion.py",
     "dcdiag_daemon/core/decision.py",
     "dcdiag_daemon/core/diagnosis.py",
+    "dcdiag_daemon/core/estimator.py",
     "dcdiag_daemon/core/model.py",
     "dcdiag_daemon/core/regression.py",
     "dcdiag_daemon/core/sample.py",

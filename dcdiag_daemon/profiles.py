@@ -18,6 +18,7 @@ from typing import Any
 from .core.measuring import measuring_system_identifiable
 from .core.trajectory import PRESETS
 from .core.profile import (
+    CRITERION_SPEEDS,
     ChannelAccuracy,
     DecisionSettings,
     DriveProfile,
@@ -222,6 +223,10 @@ def parse_profile(data: Any, source: str, path: Path | None = None) -> DriveProf
     crit = top.section("criterion")
     gamma = crit.quantity("gamma", "ratio", minimum=-math.inf, strict=False, maximum=math.inf)
     omega_min = crit.quantity("omega_min", "speed")
+    criterion_speed = crit.text("speed", "estimate")
+    if criterion_speed not in CRITERION_SPEEDS:
+        raise crit.error("speed", f"expected one of {', '.join(CRITERION_SPEEDS)} (omega^(k) of eq. 19: "
+                         f"the state estimator's or the raw reading), got {criterion_speed!r}")
     crit.finish()
 
     lim = top.section("limits")
@@ -255,7 +260,7 @@ def parse_profile(data: Any, source: str, path: Path | None = None) -> DriveProf
         name=name, node_id=node_id, motor=motor, nominal_speed=nominal_speed,
         nominal_voltage=nominal_voltage, step=step, accuracy=accuracy, gamma=gamma,
         omega_min=omega_min, limits=limits, decision=decision, frames=frames,
-        trajectory=trajectory, tolerances=tolerances, source=source,
+        trajectory=trajectory, tolerances=tolerances, source=source, criterion_speed=criterion_speed,
     )
 
 

@@ -82,11 +82,15 @@ def test_unknown_ids_and_extended_twins_are_counted_as_unknown(pipeline):
 
 def test_drives_are_judged_independently(pipeline):
     events = []
+    motors = {d.profile.node_id: d.profile.motor for d in pipeline.drives}
     for k in range(30):
         t = k * 1e-3
         pipeline.on_frame(0x080, b"", t)
         for node, speed in ((1, 100.0), (2, 0.0), (3, 120.0)):
-            for can_id, data in frames(node, speed=speed, planned=100.0 if node != 3 else 120.0):
+            m = motors[node]
+            voltage = m.R * 1.0 + m.kE * speed  # eq. 2 at a steady 1 A, the angle advancing with the speed:
+            planned = 100.0 if node != 3 else 120.0  # readings the state estimator finds consistent
+            for can_id, data in frames(node, speed=speed, planned=planned, voltage=voltage, position=speed * t):
                 events += pipeline.on_frame(can_id, data, t + 1e-4)
     assert [(d.profile.name, e.kind) for d, e in events] == [("y-axis", FaultKind.UNIDENTIFIABLE)]
 

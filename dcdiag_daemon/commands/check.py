@@ -37,11 +37,21 @@ def summary(profile: DriveProfile) -> list[str]:
         f = profile.frames
         lines.append(f"  frames from {f.dbc} (id offset {f.id_offset:#x}): "
                      + ", ".join(f"{role}={ref}" for role, ref in f.roles().items()))
+    lines.append("  " + estimator_note(profile))
     warnings = profile_warnings(profile)
     lines.extend(f"  note: {w}" for w in warnings)
     if not warnings:
         lines.append("  note: forward Euler accurate (T <= 0.15 L/R)")
     return lines
+
+
+def estimator_note(profile: DriveProfile) -> str:
+    """What runs on this drive beyond the readings: the state estimator needs the voltage U."""
+    if not profile.has_voltage:
+        return ("detectors: no frames.voltage, so no state estimator (and none of the detectors on its "
+                "residuals); eq. 19 reads the speed reading")
+    source = "its estimate" if profile.judges_estimate else "the speed reading (criterion.speed: reading)"
+    return f"detectors: state estimator on; eq. 19 reads {source}"
 
 
 def _do_check(args: argparse.Namespace) -> int:

@@ -1,4 +1,4 @@
-"""The diagnosis of one drive: its detectors, their debouncers, and silence.
+"""The diagnosis of one drive: its state estimator, its detectors, their debouncers, and silence.
 
 ``observe`` takes each complete step; ``check_silence`` is called with the
 current time (the wall clock live, the log's clock in replay) and raises
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from .decision import Debouncer, FaultKind, Judgement, Transition
 from .detectors import Detector, default_detectors
+from .estimator import StateEstimator
 from .profile import DriveProfile
 from .sample import Sample
 
@@ -36,7 +37,8 @@ class DriveDiagnosis:
     def __init__(self, profile: DriveProfile, start_time: float, detectors: list[Detector] | None = None,
                  startup_grace: float = DEFAULT_STARTUP_GRACE):
         self.profile = profile
-        self.detectors = detectors if detectors is not None else default_detectors(profile)
+        self.estimator = StateEstimator(profile) if profile.has_voltage else None
+        self.detectors = detectors if detectors is not None else default_detectors(profile, self.estimator)
         self.debouncers = [Debouncer(profile.decision) for _ in self.detectors]
         self.timeout = profile.frames.timeout if profile.frames else DEFAULT_TIMEOUT
         self.startup_grace = max(startup_grace, self.timeout)
@@ -61,10 +63,15 @@ class DriveDiagnosis:
         if self.silent:
             self.silent = False
             events.append(FaultEvent(sample.time, FaultKind.NO_DATA, Transition.CLEAR, math.nan))
+        estimator = self.estimator
         if not sample.continuous:
+            if estimator is not None:
+                estimator.reset()
             for detector, debouncer in zip(self.detectors, self.debouncers):
                 detector.reset()
                 debouncer.reset()
+        if estimator is not None:
+            estimator.update(sample)  # before the detectors, which read its estimate
         self.last_sample = sample
         judgements, debouncers = self.last_judgements, self.debouncers
         for i, detector in enumerate(self.detectors):

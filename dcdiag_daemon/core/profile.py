@@ -159,6 +159,24 @@ class DriveProfile:
     tolerances: Tolerances = field(default_factory=Tolerances)
     source: str = ""
     """The file the profile was read from, for messages; empty when built in code."""
+    criterion_speed: str = "estimate"
+    """omega^(k) of eq. 19: ``estimate`` (the state estimator's, where it runs) or ``reading``."""
+
+    @property
+    def has_voltage(self) -> bool:
+        """Whether the drive's steps carry the armature voltage U, which the state estimator needs.
+
+        A profile without a frame layout is simulated, and the simulator reports U.
+        """
+        return self.frames is None or self.frames.voltage is not None
+
+    @property
+    def judges_estimate(self) -> bool:
+        """Whether eq. 19 reads the state estimator's omega^(k) rather than the speed reading."""
+        return self.has_voltage and self.criterion_speed == "estimate"
+
+
+CRITERION_SPEEDS = ("estimate", "reading")
 
 
 EULER_ACCURACY_RATIO = 0.15

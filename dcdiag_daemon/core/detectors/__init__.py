@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import ClassVar
 
 from ..decision import FaultKind, Judgement
+from ..estimator import StateEstimator
 from ..profile import DriveProfile
 from ..sample import Sample
 
@@ -26,10 +27,14 @@ class Detector:
         raise NotImplementedError
 
 
-def default_detectors(profile: DriveProfile) -> list[Detector]:
-    """The detectors every drive gets, in the order their faults are reported."""
+def default_detectors(profile: DriveProfile, estimator: StateEstimator | None = None) -> list[Detector]:
+    """The detectors every drive gets, in the order their faults are reported.
+
+    ``estimator`` is the drive's state estimator where it runs: updated
+    before the detectors judge each step, it gives them the estimate of the state.
+    """
     from .consistency import ConsistencyDetector
     from .identifiability import IdentifiabilityDetector
     from .limits import LimitDetector
 
-    return [IdentifiabilityDetector(profile), ConsistencyDetector(profile), LimitDetector(profile)]
+    return [IdentifiabilityDetector(profile, estimator), ConsistencyDetector(profile), LimitDetector(profile)]

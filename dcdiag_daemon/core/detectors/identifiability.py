@@ -6,6 +6,7 @@ from typing import Final
 
 from ..criterion import Criterion, Verdict
 from ..decision import FaultKind, Judgement
+from ..estimator import StateEstimator
 from ..profile import DriveProfile
 from ..sample import Sample
 from . import Detector
@@ -15,16 +16,24 @@ _JUDGED: Final = tuple(v.judged for v in Verdict)
 
 
 class IdentifiabilityDetector(Detector):
+    """omega^(k) is the state estimator's estimate where the profile says so and the estimator has one
+    for the step; the speed reading otherwise (no voltage, the estimator (re)starting)."""
+
     kind = FaultKind.UNIDENTIFIABLE
 
-    def __init__(self, profile: DriveProfile):
+    def __init__(self, profile: DriveProfile, estimator: StateEstimator | None = None):
         self.criterion = Criterion.from_profile(profile)
         self._gamma = self.criterion.gamma
         self._planned_before: float | None = None  # omega*(k), from the step before
+        self._estimator = estimator if profile.judges_estimate else None
 
     def judge(self, sample: Sample) -> Judgement:
         planned = sample.planned_speed
-        verdict, value = self.criterion.evaluate(sample.speed, planned, self._planned_before)
+        speed = sample.speed
+        estimator = self._estimator
+        if estimator is not None and estimator.valid:
+            speed = estimator.speed
+        verdict, value = self.criterion.evaluate(speed, planned, self._planned_before)
         self._planned_before = planned
         if not _JUDGED[verdict]:
             return Judgement(None, value, REASONS[verdict])
