@@ -13,15 +13,21 @@ the filters.
 
 from __future__ import annotations
 
+import math
 import threading
 
 import can
 
 from dcdiag_daemon.bus import filters_for
+from dcdiag_daemon.core.estimator import StateEstimator
+from dcdiag_daemon.core.sample import Sample
+from dcdiag_daemon.core.simulator import DriveSimulator
+from dcdiag_daemon.core.trajectory import preset
 from dcdiag_daemon.pipeline import Pipeline
 
 from . import drives
 from .common import Stopwatch, rate, result
+from .drives import SEED
 
 TARGET_RATIO = 10.0
 
@@ -57,6 +63,22 @@ def virtual_bus_rate(frames, filters, threaded: bool) -> float:
     return rate(len(frames), watch.seconds)
 
 
+def estimator_us_per_step(profile, steps: int) -> float:
+    """The state estimator's cost per step (µs), on ``steps`` simulated steps of ``profile``'s drive."""
+    tel = DriveSimulator(profile, preset(profile.trajectory, profile).repeat(10), seed=SEED).run(steps)
+    samples = [Sample(tel.time[k], tel.current[0, k], tel.speed[0, k], tel.position[0, k], tel.planned_speed[k],
+                      tel.voltage[0, k]) for k in range(steps)]
+    best = math.inf
+    for _ in range(3):
+        estimator = StateEstimator(profile)
+        update = estimator.update
+        with Stopwatch() as watch:
+            for sample in samples:
+                update(sample)
+        best = min(best, watch.seconds)
+    return 1e6 * best / steps
+
+
 def run(quick: bool) -> dict:
     profiles = drives.eight_drives()
     frames = list(drives.stream(200_000 if quick else 1_000_000))
@@ -76,6 +98,7 @@ def run(quick: bool) -> dict:
                "virtual_bus_frames_per_s": round(best["threaded"]),
                "virtual_bus_one_thread_frames_per_s": round(best["one_thread"]),
                "virtual_bus_one_thread_unfiltered_frames_per_s": round(best["one_thread_unfiltered"]),
-               "ratio": round(ratio, 2), "ratio_to_one_thread": round(best["pipeline"] / best["one_thread"], 2)}
+               "ratio": round(ratio, 2), "ratio_to_one_thread": round(best["pipeline"] / best["one_thread"], 2),
+               "estimator_us_per_step": round(estimator_us_per_step(profiles[0], 3000 if quick else 20_000), 3)}
     return result("pipeline", figures, f"pipeline >= {TARGET_RATIO:g} x the virtual bus's send -> receive rate",
                   ratio >= TARGET_RATIO, quick)
