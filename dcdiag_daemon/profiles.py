@@ -223,7 +223,7 @@ def parse_profile(data: Any, source: str, path: Path | None = None) -> DriveProf
     crit = top.section("criterion")
     gamma = crit.quantity("gamma", "ratio", minimum=-math.inf, strict=False, maximum=math.inf)
     omega_min = crit.quantity("omega_min", "speed")
-    criterion_speed = crit.text("speed", "estimate")
+    criterion_speed = crit.text("speed", "reading")
     if criterion_speed not in CRITERION_SPEEDS:
         raise crit.error("speed", f"expected one of {', '.join(CRITERION_SPEEDS)} (omega^(k) of eq. 19: "
                          f"the state estimator's or the raw reading), got {criterion_speed!r}")

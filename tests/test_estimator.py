@@ -1,6 +1,7 @@
 """The state estimator: a filter step worked by hand, convergence on the simulator, bad input."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -43,10 +44,13 @@ def test_one_filter_step_worked_by_hand():
     p0 = np.diag([(sd[0] * 2.0) ** 2 + floors[0], (sd[1] * 100.0) ** 2 + floors[1],
                   (sd[2] * 1.0) ** 2 + floors[2], (0.5 * 10.0) ** 2])
     f = np.array([[0.9, -0.05, 0, 0], [0.05, 0.9999, 0, -0.1], [0, 1e-3, 1, 0], [0, 0, 0, 1]])
-    # Process noise: unmodelled volts 0.25*R*|I| + 0.1*kE*|w| + Euler's half of R*|dI| + kE*|dw|
-    # (dI = 0, dw = 0.09), times T/L; torque 0.1*kM*|I| + 1.0*kfr*|w| + half of kM*|dI| + kfr*|dw|, times T/J.
-    volts = 0.25 * 2.0 + 0.1 * 0.5 * 100.0 + 0.5 * 0.5 * 0.09
-    torque = 0.1 * 0.5 * 2.0 + 0.001 * 100.0 + 0.5 * 0.001 * 0.09
+    # Process noise from the default tolerance bands: R up to 1.075 * (1 + 0.00393 * 40) = +24.38 %, kE = kM
+    # +-10 %, J +-20 %, kfr x0.5..x2 (+100 %).  Unmodelled volts 0.2438*R*|I| + 0.1*kE*|w| + Euler's half of
+    # R*|dI| + kE*|dw| (dI = 0, dw = 0.09), times T/L; torque 0.1*kM*|I| + 1.0*kfr*|w| + 0.2*J*|dw|/T + half
+    # of kM*|dI| + kfr*|dw|, times T/J.
+    r_rise = 1.075 * (1.0 + 0.00393 * 40.0) - 1.0
+    volts = r_rise * 2.0 + 0.1 * 0.5 * 100.0 + 0.5 * 0.5 * 0.09
+    torque = 0.1 * 0.5 * 2.0 + 0.001 * 100.0 + 0.2 * 0.01 * 0.09 / 1e-3 + 0.5 * 0.001 * 0.09
     q = np.diag([(0.1 * volts) ** 2, (0.1 * torque) ** 2, (0.5 * 1e-6 * 0.5 * 10.0 / 0.01) ** 2,
                  (LOAD_STEP_SHARE * 5.0) ** 2])
     p_pred = f @ p0 @ f.T + q
@@ -129,9 +133,8 @@ def test_a_voltage_that_stops_stops_the_filter_until_it_returns():
 
 def test_eq19_reads_the_estimate_where_the_profile_says_so():
     samples = [sample(2.0, 100.0 + 0.1 * k, 1.0 + 0.1 * k, 52.0, k * 1e-3) for k in range(5)]
-    estimated = DriveDiagnosis(round_profile(), 0.0)
-    reading = DriveDiagnosis(make_profile(motor=ROUND, h=H, limits=Limits(10.0, 100.0, 200.0),
-                                          criterion_speed="reading"), 0.0)
+    estimated = DriveDiagnosis(replace(round_profile(), criterion_speed="estimate"), 0.0)
+    reading = DriveDiagnosis(round_profile(), 0.0)  # the default
     for s in samples:
         estimated.observe(s)
         reading.observe(s)
@@ -148,5 +151,5 @@ def test_no_estimator_without_a_voltage_channel(tmp_path):
     ref = SignalRef("M", "S")
     layout = FrameLayout("x.dbc", 1, ref, ref, ref, ref, None, True, 0.05)
     profile = make_profile(motor=ISERMANN, frames=layout)
-    assert not profile.has_voltage and not profile.judges_estimate
+    assert not profile.has_voltage and not replace(profile, criterion_speed="estimate").judges_estimate
     assert DriveDiagnosis(profile, 0.0).estimator is None

@@ -58,6 +58,7 @@ def test_units_are_converted_to_si(tmp_path):
         ("speed: 0.01", "speed: 0.99", "accuracy", "add up to less than 1"),
         ("omega_min: 8", "omega_min: 8, omega_max: 9", "criterion.omega_max", "unknown key"),
         ("gamma: 0.05, ", "", "criterion.gamma", "is required"),
+        ("omega_min: 8", "omega_min: 8, speed: filtered", "criterion.speed", "expected one of estimate, reading"),
     ],
 )
 def test_errors_name_file_key_and_expectation(tmp_path, old, new, key, expected):
@@ -125,3 +126,9 @@ def test_euler_warning_above_0_15_l_over_r(tmp_path):
 )
 def test_parse_quantity(text, quantity, si):
     assert parse_quantity(text, quantity) == pytest.approx(si)
+
+
+def test_criterion_speed_selects_the_estimate_or_the_reading(tmp_path):
+    assert load_profile(write(tmp_path, GOOD)).criterion_speed == "reading"
+    p = load_profile(write(tmp_path, GOOD.replace("omega_min: 8", "omega_min: 8, speed: estimate")))
+    assert p.criterion_speed == "estimate" and p.judges_estimate  # no frame layout: simulated, U is known

@@ -50,7 +50,7 @@ def estimator_note(profile: DriveProfile) -> str:
     if not profile.has_voltage:
         return ("detectors: no frames.voltage, so no state estimator (and none of the detectors on its "
                 "residuals); eq. 19 reads the speed reading")
-    source = "its estimate" if profile.judges_estimate else "the speed reading (criterion.speed: reading)"
+    source = "its estimate (criterion.speed: estimate)" if profile.judges_estimate else "the speed reading"
     return f"detectors: state estimator on; eq. 19 reads {source}"
 
 

@@ -24,9 +24,11 @@ the drive is the model, the residuals the detectors test.
 
 Process noise Q (per step, diagonal): what the nominal model cannot know
 about a serviceable drive.  The tolerance bands of the drive's parameters
-(``BANDS``: the same as calibration's) turn into an unmodelled voltage
-dR*|I| + dk*|omega| on the current equation and an unmodelled torque
-dk*kM*|I| + dkfr*kfr*|omega| on the speed equation; Euler's own error
+(the profile's ``Tolerances``, which calibration draws from: dR the
+largest departure of R, warm-up included, dk of kE = kM, dJ, dkfr) turn
+into an unmodelled voltage dR*R*|I| + dk*kE*|omega| on the current equation
+and an unmodelled torque dk*kM*|I| + dkfr*kfr*|omega| + dJ*J*|d_omega|/T on
+the speed equation; Euler's own error
 (it holds I and omega over the step: half of R*dI + kE*d_omega, resp.
 kM*dI + kfr*d_omega, with the step's predicted changes; T^2/2 * a_max on
 the angle); and the load's random walk, which lets M move
@@ -50,9 +52,12 @@ FLOOR_SHARE: Final = 1e-4
 """A channel's noise never falls below h_i/3 times this share of its full scale (I_max, w_max, w_max*T)."""
 LOAD_STEP_SHARE: Final = 0.03
 """sigma of the load's random walk per step, as a share of the stall torque kM*I_max."""
-BANDS: Final = (0.25, 0.1, 1.0)
-"""Half-widths of the serviceable bands as shares of the nominal value: R (resistance with warm-up,
-x0.925..x1.075 times up to +15.7 %), kE = kM (x0.9..x1.1) and kfr (x0.5..x2); see calibration.Tolerances."""
+
+
+def band_deviation(band: tuple[float, float], rise: float = 1.0) -> float:
+    """The largest relative departure from nominal within ``band``, its top times a ``rise`` >= 1 (warm-up)."""
+    low, high = band
+    return max(1.0 - low, high * rise - 1.0)
 
 
 class StateEstimator:
@@ -72,11 +77,14 @@ class StateEstimator:
         self._c = t * m.kM / m.J
         self._d = 1.0 - t * m.kfr / m.J
         self._e = -t / m.J
-        band_r, band_k, band_kfr = BANDS
+        bands = profile.tolerances
+        band_r = band_deviation(bands.R, 1.0 + bands.copper_tempco * bands.warm_up)
+        band_k, band_j, band_kfr = band_deviation(bands.k), band_deviation(bands.J), band_deviation(bands.kfr)
         self._q_volt_i = band_r * m.R  # unmodelled volts per ampere
         self._q_volt_w = band_k * m.kE  # per rad/s
         self._q_torque_i = band_k * m.kM  # unmodelled N*m per ampere
         self._q_torque_w = band_kfr * m.kfr  # per rad/s
+        self._q_torque_dw = band_j * m.J / t  # per rad/s of the step's change of speed: J's share of it
         # Euler's own error: the integral of R*I + kE*omega (kM*I + kfr*omega) over a step in which I and
         # omega move by dI, d_omega is off by about half of R*dI + kE*d_omega
         self._euler_volt_i, self._euler_volt_w = 0.5 * m.R, 0.5 * m.kE
@@ -139,7 +147,8 @@ class StateEstimator:
         ai, aw = abs(i0), abs(w0)
         di, dw = abs(i1 - i0), abs(w1 - w0)  # Euler holds I and omega over the step; they move by about this
         volts = self._q_volt_i * ai + self._q_volt_w * aw + self._euler_volt_i * di + self._euler_volt_w * dw
-        torque = self._q_torque_i * ai + self._q_torque_w * aw + self._euler_torque_i * di + self._euler_torque_w * dw
+        torque = (self._q_torque_i * ai + self._q_torque_w * aw + self._q_torque_dw * dw
+                  + self._euler_torque_i * di + self._euler_torque_w * dw)
         g = self._g
         p00 = a * r00 + b * r01 + g * g * volts * volts
         p01 = c * r00 + d * r01 + e * r03

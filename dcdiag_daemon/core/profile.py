@@ -159,8 +159,9 @@ class DriveProfile:
     tolerances: Tolerances = field(default_factory=Tolerances)
     source: str = ""
     """The file the profile was read from, for messages; empty when built in code."""
-    criterion_speed: str = "estimate"
-    """omega^(k) of eq. 19: ``estimate`` (the state estimator's, where it runs) or ``reading``."""
+    criterion_speed: str = "reading"
+    """omega^(k) of eq. 19: ``reading`` (the speed reading) or ``estimate`` (the state estimator's, where
+    it runs).  ``reading`` by default while ``calibrate`` places gamma on the readings."""
 
     @property
     def has_voltage(self) -> bool:
