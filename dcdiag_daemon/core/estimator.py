@@ -164,6 +164,8 @@ class StateEstimator:
         r_i = self._rel_i * i1 * i1 + self._floor_i
         r_w = self._rel_w * w1 * w1 + self._floor_w
         r_phi = self._rel_phi * phi1 * phi1 + self._floor_phi
+        # The three scalar updates are written out, one per channel, not one function over an index:
+        # compiled, the ten entries stay C doubles in locals; a shared function would box them per call.
         # correct with the current reading: H = [1, 0, 0, 0]
         if isfinite(i_y):
             s = p00 + r_i
