@@ -1,5 +1,6 @@
 """The build: the per-frame path compiled by mypyc where it can be (setup.py), and said so."""
 
+import ast
 import os
 import subprocess
 import sys
@@ -11,6 +12,8 @@ import pytest
 
 import dcdiag_daemon
 from dcdiag_daemon import compiled
+
+from .test_core_purity import ERRORS, imported
 
 PACKAGE = Path(dcdiag_daemon.__file__).parent
 REPO = Path(__file__).resolve().parent.parent
@@ -53,3 +56,50 @@ def test_version_says_whether_the_per_frame_path_is_compiled():
                          check=True).stdout
     expected = "per-frame path compiled" if extensions() else "per-frame path in plain Python"
     assert out.strip() == f"dcdiag-daemon {dcdiag_daemon.__version__} ({expected})"
+
+
+PACKAGES = {"dcdiag_daemon.core.detectors"}
+"""The compiled modules that are packages (an __init__.py)."""
+
+
+def compiled_modules() -> list[str]:
+    """setup.py's COMPILED, as module names (read, not run: importing setup.py would build)."""
+    tree = ast.parse((REPO / "setup.py").read_text(encoding="utf-8"))
+    paths = next(ast.literal_eval(node.value) for node in tree.body
+                 if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", "") == "COMPILED")
+    return [p.removesuffix(".py").removesuffix("/__init__").replace("/", ".") for p in paths]
+
+
+def boundary_crossings(source: str, module: str, compiled: set[str]) -> list[str]:
+    """What a compiled module imports that it must not: numpy (array code stays plain) or a plain
+    module of the package above the core (the shell), but for the exception tree, a leaf."""
+    bad = []
+    for _, name in imported(source, module, package=module in PACKAGES):
+        if name.split(".")[0] == "numpy":
+            bad.append(name)
+        elif name.startswith("dcdiag_daemon.") and not (
+                name in compiled or name.startswith("dcdiag_daemon.core.") or name == ERRORS):
+            bad.append(name)
+    return bad
+
+
+def test_compiled_modules_import_neither_numpy_nor_a_plain_shell_module():
+    compiled = set(compiled_modules())
+    assert {"dcdiag_daemon.pipeline", "dcdiag_daemon.codec", "dcdiag_daemon.core.criterion"} <= compiled
+    crossings = {}
+    for module in sorted(compiled):
+        path = REPO / (module.replace(".", "/") + ("/__init__.py" if module in PACKAGES else ".py"))
+        bad = boundary_crossings(path.read_text(encoding="utf-8"), module, compiled)
+        if bad:
+            crossings[module] = bad
+    assert not crossings
+
+
+def test_the_boundary_check_catches_what_it_must():
+    compiled = {"dcdiag_daemon.codec", "dcdiag_daemon.core.model"}
+    # the crossing issue 16 found: codec.py took ProfileError from profiles.py (which imported core.calibration)
+    assert boundary_crossings("from .profiles import ProfileError\n", "dcdiag_daemon.codec", compiled) == \
+        ["dcdiag_daemon.profiles"]
+    assert boundary_crossings("import numpy as np\n", "dcdiag_daemon.core.model", compiled) == ["numpy"]
+    assert boundary_crossings("from .profile import MotorParameters\nfrom ..errors import DataError\n",
+                              "dcdiag_daemon.core.model", compiled) == []
