@@ -2,6 +2,9 @@
 
 import math
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from dcdiag_daemon.core.decision import Debouncer, FaultKind, Judgement, Transition
 from dcdiag_daemon.core.profile import DecisionSettings
 
@@ -58,3 +61,59 @@ def test_fault_codes_match_the_dbc_value_table():
     assert [(k.value, k.label) for k in FaultKind] == [
         (0, "cleared"), (1, "unidentifiable"), (2, "measuring_system"),
         (3, "limit_exceeded"), (4, "no_data"), (5, "bus")]
+
+
+def test_a_clear_leaves_no_failures_behind_to_raise_again():
+    # issue 14 item 4: window 20, raise 5, clear 10; thirty failing steps, then only passing ones.
+    # Before the fix: raise (step 4), clear (39), raise (40), clear (50).
+    d = Debouncer(DecisionSettings(window=20, raise_count=5, clear_count=10))
+    out = feed(d, [BAD] * 30 + [GOOD] * 100)
+    assert [(i, t) for i, t in enumerate(out) if t] == [(4, Transition.RAISE), (39, Transition.CLEAR)]
+
+
+def reference_transitions(decision, passes):
+    """The decision rule written out over the whole sequence of judged steps, by index.
+
+    Raise at step i when, counting only steps after the last clear, at least
+    raise_count of the last window steps failed; clear when the last
+    clear_count steps, all after the raise, passed.
+    """
+    out, active, since = [], False, 0  # since: the first step that counts (after the last clear / raise)
+    for i, passed in enumerate(passes):
+        if not active:
+            counted = passes[max(since, i - decision.window + 1): i + 1]
+            if counted.count(False) >= decision.raise_count:
+                out.append((i, Transition.RAISE))
+                active, since = True, i + 1
+        else:
+            run = passes[since: i + 1]
+            if len(run) >= decision.clear_count and all(run[-decision.clear_count:]):
+                out.append((i, Transition.CLEAR))
+                active, since = False, i + 1
+    return out
+
+
+@st.composite
+def settings_and_sequence(draw):
+    window = draw(st.integers(1, 40))
+    decision = DecisionSettings(window=window, raise_count=draw(st.integers(1, window)),
+                                clear_count=draw(st.integers(1, 60)))
+    # runs of failures and passes, so that raises and clears both happen often
+    runs = draw(st.lists(st.tuples(st.booleans(), st.integers(1, 70)), max_size=12))
+    return decision, [passed for passed, length in runs for _ in range(length)]
+
+
+@settings(max_examples=400, deadline=None)
+@given(settings_and_sequence())
+def test_every_setting_decides_by_the_rule_and_raises_only_on_failures_after_the_last_clear(case):
+    decision, passes = case
+    d = Debouncer(decision)
+    out = [(i, t) for i, t in enumerate(feed(d, [GOOD if p else BAD for p in passes])) if t]
+    assert out == reference_transitions(decision, passes)
+    last_clear = -1
+    for i, transition in out:
+        if transition is Transition.RAISE:
+            failures_since_clear = passes[last_clear + 1: i + 1].count(False)
+            assert failures_since_clear >= decision.raise_count
+        else:
+            last_clear = i

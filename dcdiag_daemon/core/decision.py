@@ -3,7 +3,10 @@
 A detector judges each step: passed, failed, or not judged (standstill,
 reversal, invalid input).  A ``Debouncer`` raises a fault when at least
 ``raise_count`` of the last ``window`` judged steps failed, and clears it only
-after ``clear_count`` judged steps in a row passed.  Steps that are not
+after ``clear_count`` judged steps in a row passed; a clear forgives the
+failures still in the window, so a new raise needs ``raise_count`` failing
+steps after it (with ``clear_count`` below ``window`` they would otherwise
+raise the fault again at the next step).  Steps that are not
 judged change nothing: a fault raised before the drive came to rest stays
 raised until the drive shows, by moving, that it is well again.
 """
@@ -76,6 +79,13 @@ class Debouncer:
         """Forget the window (after a gap); an active fault stays active."""
         self._next = self._filled = self._failures = self._passes_in_a_row = 0
 
+    def _forgive(self) -> None:
+        """Mark the window's failures passed: they were judged with the fault they raised."""
+        failed = self._failed
+        for i in range(self._size):
+            failed[i] = False
+        self._failures = 0
+
     @property
     def window_minimum(self) -> float:
         """min over the judged steps of the window, nan before the first."""
@@ -106,5 +116,6 @@ class Debouncer:
             return Transition.RAISE
         if self.active and self._passes_in_a_row >= self._clear_count:
             self.active = False
+            self._forgive()
             return Transition.CLEAR
         return None
