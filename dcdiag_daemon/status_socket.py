@@ -47,7 +47,7 @@ log = logging.getLogger(__name__)
 DEFAULT_RUNTIME_DIRECTORY = "/run/dcdiag-daemon"
 SOCKET_NAME = "status.sock"
 SOCKET_MODE = 0o660
-MAX_CLIENTS = 8
+MAX_CLIENTS = 256  # followers served at once (a campaign ran 200); each may queue up to MAX_BUFFER
 MAX_BUFFER = 256 * 1024  # bytes queued for one client before it counts as stuck (~ 25 snapshots of 8 drives)
 MAX_LINE = 16 * 1024 * 1024  # a client refuses a longer line: that is no snapshot
 FOLLOW_TIMEOUT = 10.0  # s without a line: the daemon is hung (its watchdog will say so)
@@ -122,7 +122,9 @@ class StatusServer:
             sock.bind(os.fspath(self.path))
             bound = True
             os.chmod(self.path, mode)
-            sock.listen(self.max_clients)
+            # the kernel's limit, not max_clients: clients wait in the queue between two publishes,
+            # and a queue of 8 refused 191 of 200 clients connecting at once
+            sock.listen(socket.SOMAXCONN)
             sock.setblocking(False)
         except OSError as err:
             sock.close()
@@ -152,11 +154,21 @@ class StatusServer:
                 log.warning("status socket %s: cannot accept a client: %s", self.path, err)
                 return
             if len(self.clients) >= self.max_clients:
+                self._forget_departed()
+            if len(self.clients) >= self.max_clients:
                 self.refused += 1
                 sock.close()
                 continue
             sock.setblocking(False)
             self.clients.append(_Client(sock))
+
+    def _forget_departed(self) -> None:
+        """Drop the clients that have closed since the last publish: their places are free."""
+        for client in list(self.clients):
+            try:
+                _discard_input(client.sock)
+            except OSError:
+                self._drop(client)
 
     def _send(self, client: _Client, line: bytes) -> None:
         if client.pending and len(client.pending) + len(line) > self.max_buffer:

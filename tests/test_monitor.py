@@ -389,3 +389,33 @@ def test_monitor_parser_defaults_to_the_runtime_directory():
     monitor_command.add_subparser(parser.add_subparsers())
     args = parser.parse_args(["monitor"])
     assert args.socket is None and args.run is monitor_command._do_monitor
+
+
+def test_two_hundred_clients_connecting_at_once_are_all_served(server, path):
+    # issue 14 item 6: the listen queue held 8, and 191 of 200 clients were refused at connect
+    clients = []
+    try:
+        for _ in range(200):
+            sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            clients.append(sock)
+            sock.setblocking(False)  # a full queue says EAGAIN at once instead of blocking
+            sock.connect(os.fspath(path))
+        server.publish(snapshot(1))
+        for sock in clients:
+            sock.settimeout(5)
+            assert sock.recv(1) == b"{"
+        assert len(server.clients) == 200 and server.refused == 0
+    finally:
+        for sock in clients:
+            sock.close()
+
+
+def test_a_client_connecting_right_after_others_left_takes_their_place(path):
+    with StatusServer(path, max_clients=2) as server:
+        with follow(path, timeout=5), follow(path, timeout=5):
+            server.publish(snapshot(1))
+        assert len(server.clients) == 2  # they left; the server has not written to them since
+        with follow(path, timeout=5) as late:
+            server.publish(snapshot(2))
+            assert next(late).frames_per_s == 102.0
+        assert server.refused == 0
