@@ -7,7 +7,8 @@ before ``FaultHistory.append`` returns. When the file would grow past
 ``.1`` becomes ``.2``, ... and the oldest beyond ``backups`` is deleted.
 
 At start-up ``FaultHistory.recent`` reads the last events back across
-the rotated files. A line cut short by a crash mid-write (or zero-filled by
+the rotated files, and ``FaultHistory.active`` the faults raised and not
+cleared since, which a restarted daemon carries over. A line cut short by a crash mid-write (or zero-filled by
 the file system after a power loss) is skipped and counted, never fatal; the
 next append first ends such a torn line so it cannot swallow a good record.
 
@@ -262,23 +263,48 @@ class FaultHistory:
             return []
         newest_first: list[HistoryRecord] = []
         for path in self.paths():
-            try:
-                data = path.read_bytes()
-            except FileNotFoundError:
-                continue
-            except OSError as err:
-                # History is for people; an unreadable file must not stop
-                # the daemon from starting. (append() will raise on its own.)
-                log.warning("fault history: cannot read %s: %s", path, err)
-                continue
-            events = self._parse(path, data)
-            newest_first.extend(reversed(events))
+            newest_first.extend(reversed(self._read(path)))
             if len(newest_first) >= n:
                 break
+        self._warn_skipped()
+        return list(reversed(newest_first[:n]))
+
+    def active(self) -> list[HistoryRecord]:
+        """The raise of each fault not cleared since, per (drive, fault), oldest raise first.
+
+        Read across all the rotated files, oldest first; a raise rotated out
+        of the last file is forgotten.  Unreadable lines are skipped and
+        counted as by :meth:`recent`.  Never raises OSError.
+        """
+        self.skipped_lines = 0
+        raised: dict[tuple[str, str], HistoryRecord] = {}
+        for path in reversed(self.paths()):
+            for record in self._read(path):
+                key = (record.drive, record.fault)
+                if record.action == RAISE:
+                    raised.setdefault(key, record)  # a second raise (an old daemon's reload) is no news
+                else:
+                    raised.pop(key, None)
+        self._warn_skipped()
+        return list(raised.values())
+
+    def _read(self, path: Path) -> list[HistoryRecord]:
+        """The readable records of one file, oldest first; none where it is missing or unreadable."""
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            return []
+        except OSError as err:
+            # History is for people; an unreadable file must not stop
+            # the daemon from starting. (append() will raise on its own.)
+            log.warning("fault history: cannot read %s: %s", path, err)
+            return []
+        return self._parse(path, data)
+
+    def _warn_skipped(self) -> None:
         if self.skipped_lines:
             log.warning("fault history: skipped %d unreadable line(s) in %s",
                         self.skipped_lines, self.directory)
-        return list(reversed(newest_first[:n]))
 
     def _parse(self, path: Path, data: bytes) -> list[HistoryRecord]:
         events = []

@@ -342,3 +342,38 @@ def test_unreadable_rotated_file_is_skipped_not_fatal(tmp_path):
     (tmp_path / "history.jsonl").write_text(event(1).to_json() + "\n")
     (tmp_path / "history.jsonl.1").mkdir()  # reading it raises IsADirectoryError
     assert FaultHistory(tmp_path, backups=2).recent(10) == [event(1)]
+
+
+# -- active faults: what a restarted daemon carries over -------------------------------------
+
+
+def line(second: int, drive: str, fault: str, action: str) -> str:
+    """A history line written out by hand, as the module docstring gives it."""
+    return json.dumps({"timestamp": f"2024-05-01T12:00:{second:02d}.000Z", "drive": drive, "node_id": 3,
+                       "fault": fault, "action": action, "metric": None, "message": ""}) + "\n"
+
+
+def test_active_faults_are_the_raises_not_cleared_since(tmp_path):
+    (tmp_path / "history.jsonl").write_text(
+        line(1, "x-axis", "unidentifiable", "raise") + line(2, "y-axis", "no_data", "raise")
+        + line(3, "x-axis", "unidentifiable", "clear") + line(4, "y-axis", "unidentifiable", "raise")
+        + line(5, "y-axis", "no_data", "raise") + '{"timestamp":"2024-05-01T12:0')  # a torn last line
+    h = FaultHistory(tmp_path)
+    active = h.active()
+    assert [(r.drive, r.fault, r.timestamp) for r in active] == [
+        ("y-axis", "no_data", "2024-05-01T12:00:02.000Z"),  # its first raise: the second one is no news
+        ("y-axis", "unidentifiable", "2024-05-01T12:00:04.000Z")]
+    assert h.skipped_lines == 1
+
+
+def test_active_faults_are_read_across_the_rotated_files_oldest_first(tmp_path):
+    (tmp_path / "history.jsonl.2").write_text(line(1, "x-axis", "no_data", "raise")
+                                              + line(2, "z-axis", "limit_exceeded", "raise"))
+    (tmp_path / "history.jsonl.1").write_text(line(3, "x-axis", "no_data", "clear"))
+    (tmp_path / "history.jsonl").write_text(line(4, "x-axis", "no_data", "raise"))
+    assert [(r.drive, r.fault, r.timestamp[-7:]) for r in FaultHistory(tmp_path, backups=2).active()] == [
+        ("z-axis", "limit_exceeded", "02.000Z"), ("x-axis", "no_data", "04.000Z")]
+
+
+def test_no_history_has_no_active_faults(tmp_path):
+    assert FaultHistory(tmp_path / "missing").active() == []
