@@ -97,14 +97,14 @@ def test_debounce_transitions_are_the_debouncers(failed, s):
 
 
 def test_debounce_by_hand_with_a_clear_shorter_than_the_window():
-    # window 4, 2 of 4 raise, 1 pass clears: F F P -> raise at 1, clear at 2; the window
-    # still holds 2 failures at 3 (F F P P), so the debouncer raises again there
+    # window 4, 2 of 4 raise, 1 pass clears: F F P -> raise at 1, clear at 2; the clear forgives
+    # the two failures still in the window, so the passes after it raise nothing (issue 14 item 4)
     raised, cleared = judging.debounce(np.array([1, 1, 0, 0, 0, 0], dtype=bool), DecisionSettings(4, 2, 1))
-    assert raised.tolist() == [1, 3] and cleared.tolist() == [2, 4]
-    # window 5, 2 of 5, 2 passes clear: raise at 1, clear at 3, raise again at 4 on a pass (F F P P P
-    # in the window); the passes before that raise do not count, so the clear comes at 6, not 5
-    raised, cleared = judging.debounce(np.array([1, 1, 0, 0, 0, 0, 0], dtype=bool), DecisionSettings(5, 2, 2))
-    assert raised.tolist() == [1, 4] and cleared.tolist() == [3, 6]
+    assert raised.tolist() == [1] and cleared.tolist() == [2]
+    # window 5, 2 of 5, 1 pass clears: F F P F P F -> raise at 1, clear at 2; the failures
+    # at 3 and 5 are the two after the clear (both within 5 steps): raise again at 5
+    raised, cleared = judging.debounce(np.array([1, 1, 0, 1, 0, 1], dtype=bool), DecisionSettings(5, 2, 1))
+    assert raised.tolist() == [1, 5] and cleared.tolist() == [2]
 
 
 # ---------------------------------------------------------------------------

@@ -81,21 +81,22 @@ def debounce(failed: np.ndarray, settings: DecisionSettings) -> tuple[np.ndarray
     """(raise positions, clear positions) of the ``Debouncer`` over consecutive judged steps.
 
     Raise at the first position where at least raise_count of the last
-    window judged steps failed, the fault inactive; clear at the first
-    position, later than the raise, that ends clear_count passes in a row
-    counted after the raise.  Exactly ``Debouncer.update`` without resets.
+    window judged steps failed, counting only steps after the last clear
+    (a clear forgives the window's failures), the fault inactive; clear at
+    the first position, later than the raise, that ends clear_count passes
+    in a row counted after the raise.  Exactly ``Debouncer.update`` without
+    resets.
     """
     failed = np.asarray(failed, dtype=bool)
     n = failed.size
-    counts = window_counts(failed, settings.window)
-    can_raise = counts >= settings.raise_count
     index = np.arange(n)
     last_failure = np.maximum.accumulate(np.where(failed, index, -1)) if n else index
     passes_in_a_row = index - last_failure
     raises, clears = [], []
     position = 0
     while position < n:
-        hits = np.flatnonzero(can_raise[position:])
+        # the window's counts from this position on: a count of 0 for the steps before it
+        hits = np.flatnonzero(window_counts(failed[position:], settings.window) >= settings.raise_count)
         if hits.size == 0:
             break
         raised = position + int(hits[0])
