@@ -8,8 +8,11 @@ from hypothesis import strategies as st
 from dcdiag_daemon.logclock import LogClock
 
 
-def run(clock, stamps):
-    """(time, frame index) of every frame, in the order they come out: judged at once or released."""
+def run(clock, stamps, clocks=None):
+    """(time, frame index) of every frame, in the order they come out: judged at once or released.
+
+    ``clocks``, if given, gets the clock's reading after each frame.
+    """
     out = []
     for i, stamp in enumerate(stamps):
         t = clock.stamp(stamp, i)
@@ -17,6 +20,8 @@ def run(clock, stamps):
             out.append((t, i))
         out.extend(clock.ready)
         clock.ready.clear()
+        if clocks is not None:
+            clocks.append(clock.now)
     clock.release()
     out.extend(clock.ready)
     clock.ready.clear()
@@ -97,17 +102,8 @@ def test_a_leap_too_short_to_confirm_at_the_end_is_outliers():
 @settings(max_examples=300, deadline=None)
 @given(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(99.0, 101.0)), max_size=80))
 def test_every_frame_comes_out_once_in_order_at_a_finite_time_and_the_clock_never_goes_back(stamps):
-    clock = LogClock()
-    out, clocks = [], []
-    for i, stamp in enumerate(stamps):
-        t = clock.stamp(stamp, i)
-        if t == t:
-            out.append((t, i))
-        out.extend(clock.ready)
-        clock.ready.clear()
-        clocks.append(clock.now)
-    clock.release()
-    out.extend(clock.ready)
+    clocks = []
+    out = run(LogClock(), stamps, clocks)
     first_timed = next((i for i, s in enumerate(stamps) if math.isfinite(s)), len(stamps))
     assert [i for _, i in out] == list(range(first_timed, len(stamps)))  # those before any time are dropped
     assert all(math.isfinite(t) for t, _ in out)
