@@ -21,6 +21,7 @@ from setuptools.command.build_ext import build_ext
 COMPILED = [
     "dcdiag_daemon/pipeline.py",
     "dcdiag_daemon/codec.py",
+    "dcdiag_daemon/freeze/capture.py",
     "dcdiag_daemon/core/assembly.py",
     "dcdiag_daemon/core/criterion.py",
     "dcdiag_daemon/core/decision.py",

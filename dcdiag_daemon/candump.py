@@ -1,4 +1,4 @@
-"""Reading candump ``.log`` files fast: the format replay meets most, at millions of lines.
+"""Reading and writing candump ``.log`` files: the format replay meets most, at millions of lines.
 
 python-can's ``LogReader`` builds a ``can.Message`` per line, which costs more
 than judging the frame; this reader yields plain tuples.  It reads the lines
@@ -55,3 +55,11 @@ def read_candump(path: str) -> Iterator[Frame]:
                 yield timestamp, can_id & CAN_EFF_MASK, payload, False, False, True
             else:
                 yield timestamp, can_id, payload, len(ident) > 3, remote, False
+
+
+def candump_line(timestamp: float, can_id: int, data: bytes | bytearray, is_extended: bool, is_remote: bool,
+                 channel: str) -> str:
+    """One frame as ``candump -L`` prints it (and python-can's writer writes it), with its newline."""
+    ident = f"{can_id:08X}" if is_extended else f"{can_id:03X}"
+    payload = "R" if is_remote else data.hex().upper()
+    return f"({timestamp:.6f}) {channel} {ident}#{payload}\n"

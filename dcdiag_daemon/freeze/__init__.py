@@ -1,0 +1,8 @@
+"""Freeze frames: the frames of a drive around each raise of a fault, kept on disk.
+
+``capture`` keeps, per drive, a bounded ring of its frames (its COB-IDs and
+SYNC) and the windows still open around recent raises; it does no I/O and
+runs on every frame.  ``store`` writes a window as a candump ``.log`` under
+the state directory's ``freeze/``, bounded in files and bytes.
+``recorder`` joins the two for the daemon and replay.
+"""
