@@ -17,14 +17,17 @@ here)::
 
     {"timestamp":"2026-12-15T21:45:32.486Z","drive":"y-axis","node_id":2,"fault":"unidentifiable",
      "action":"raise","metric":-1.298921498492561,
-     "message":"RAISE y-axis (node 2) unidentifiable: eq. 19 value -1.299 <= gamma 0.515"}
+     "message":"RAISE y-axis (node 2) unidentifiable: eq. 19 value -1.299 <= gamma 0.515","cause":null,
+     "freeze":"freeze/20261215T214532.485Z_y-axis_unidentifiable.log"}
     {"timestamp":"2026-12-15T21:45:33.738Z","drive":"y-axis","node_id":2,"fault":"unidentifiable",
-     "action":"clear","metric":0.7438648331663689,"message":"CLEAR y-axis (node 2) unidentifiable"}
+     "action":"clear","metric":0.7438648331663689,"message":"CLEAR y-axis (node 2) unidentifiable",
+     "cause":null,"freeze":null}
 
 ``fault`` is a ``FaultKind`` label (``unidentifiable``, ``measuring_system``,
 ``limit_exceeded``, ``no_data``, ``bus``); ``metric`` is the value of the step
 that decided the event (for ``unidentifiable`` its eq. 19 value; null where
-that is -inf, a stalled drive); ``message`` is the line the journal shows.
+that is -inf, a stalled drive); ``message`` is the line the journal shows;
+``cause`` and ``freeze`` may be missing (lines written before they were).
 The caller supplies the wall-clock timestamp; nothing here reads a clock.
 """
 
@@ -90,7 +93,9 @@ class HistoryRecord:
     label, e.g. ``"unidentifiable"``; ``action`` is RAISE or CLEAR;
     ``metric`` is the value that decided it, or None (JSON has no NaN or
     infinity: a non-finite metric is stored, and read back, as None);
-    ``message`` is free text for people.
+    ``message`` is free text for people; ``cause`` what the detectors name as
+    the cause, where they name one; ``freeze`` the raise's freeze-frame file,
+    relative to the state directory, where one is kept.
     """
 
     timestamp: str
@@ -100,6 +105,8 @@ class HistoryRecord:
     action: str
     metric: float | None
     message: str
+    cause: str | None = None
+    freeze: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.timestamp, str):
@@ -108,6 +115,9 @@ class HistoryRecord:
         for name in ("drive", "fault", "message"):
             if not isinstance(getattr(self, name), str):
                 raise TypeError(f"{name} must be a string, got {getattr(self, name)!r}")
+        for name in ("cause", "freeze"):
+            if getattr(self, name) is not None and not isinstance(getattr(self, name), str):
+                raise TypeError(f"{name} must be a string or None, got {getattr(self, name)!r}")
         if (isinstance(self.node_id, bool) or not isinstance(self.node_id, int)
                 or self.node_id < 0):
             raise ValueError(f"node_id must be a non-negative integer, got {self.node_id!r}")
@@ -136,6 +146,8 @@ class HistoryRecord:
             action=data["action"],
             metric=data["metric"],
             message=data["message"],
+            cause=data.get("cause"),
+            freeze=data.get("freeze"),
         )
 
 

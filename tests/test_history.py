@@ -57,6 +57,8 @@ def test_one_event_is_one_json_line_with_the_documented_fields(tmp_path):
         "action": "raise",
         "metric": 7.81,
         "message": "criterion above threshold",
+        "cause": None,
+        "freeze": None,
     }
 
 

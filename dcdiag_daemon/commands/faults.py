@@ -1,0 +1,84 @@
+"""``dcdiag-daemon faults [--state-dir D] [--json]``: the fault history, one raise a line.
+
+The drive controller's fault buffer, for the gateway: read from the
+history file the daemon keeps (``history.jsonl`` and its rotated files),
+each raise with its metric, the cause where the detectors named one, when
+it cleared, and its freeze-frame file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ..exitcodes import EXIT_FAILURE, EXIT_OK
+from ..history import CLEAR, HISTORY_FILENAME, RAISE, FaultHistory, HistoryRecord, state_directory
+
+ALL = 10**9  # records read back: the history is bounded on disk, so all of it
+COLUMNS = ("time", "drive", "fault", "metric", "cause", "cleared", "freeze")
+
+
+def add_subparser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "faults",
+        help="list the fault history",
+        description="List the faults the daemon raised, oldest first: time (UTC), drive, fault, metric, "
+        "cause where the detectors name one, when it cleared, and its freeze-frame file.",
+    )
+    parser.add_argument("--state-dir", metavar="DIR",
+                        help="the daemon's state directory (default: $STATE_DIRECTORY, else /var/lib/dcdiag-daemon)")
+    parser.add_argument("--json", action="store_true", help="a JSON array of the faults instead of a table")
+    parser.set_defaults(run=_do_faults)
+
+
+def fault_list(records: list[HistoryRecord], directory: Path) -> list[dict]:
+    """Each raise, oldest first, with the time of the clear that ended it (None while active)."""
+    faults: list[dict] = []
+    active: dict[tuple[str, str], dict] = {}
+    for r in records:
+        key = (r.drive, r.fault)
+        if r.action == RAISE:
+            fault = {"time": r.timestamp, "drive": r.drive, "node_id": r.node_id, "fault": r.fault,
+                     "metric": r.metric, "cause": r.cause, "cleared": None, "freeze": r.freeze,
+                     "freeze_kept": r.freeze is not None and (directory / r.freeze).is_file(),
+                     "message": r.message}
+            faults.append(fault)
+            active[key] = fault
+        elif r.action == CLEAR and key in active:
+            active.pop(key)["cleared"] = r.timestamp
+    return faults
+
+
+def table(faults: list[dict]) -> list[str]:
+    """Aligned columns; a freeze file no longer on disk (removed by the bounds) is marked so."""
+    rows = [COLUMNS]
+    for f in faults:
+        freeze = f["freeze"] or "-"
+        if f["freeze"] and not f["freeze_kept"]:
+            freeze += " (removed)"
+        rows.append((f["time"], f["drive"], f["fault"], "-" if f["metric"] is None else f"{f['metric']:.4g}",
+                     f["cause"] or "-", f["cleared"] or "active", freeze))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(COLUMNS) - 1)]
+    return ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)) + "  " + row[-1] for row in rows]
+
+
+def _do_faults(args: argparse.Namespace) -> int:
+    directory = Path(args.state_dir) if args.state_dir else state_directory()
+    if not directory.is_dir():
+        print(f"error: {directory}: no such directory (the daemon's state directory: give --state-dir DIR)",
+              file=sys.stderr)
+        return EXIT_FAILURE
+    history = FaultHistory(directory)
+    faults = fault_list(history.recent(ALL), directory)
+    if history.skipped_lines:
+        print(f"note: {history.skipped_lines} unreadable line(s) in {directory / HISTORY_FILENAME}* skipped",
+              file=sys.stderr)
+    if args.json:
+        print(json.dumps(faults, indent=2, allow_nan=False))
+    elif faults:
+        print("\n".join(table(faults)))
+    else:
+        print(f"no fault recorded in {directory / HISTORY_FILENAME}")
+    return EXIT_OK

@@ -1,0 +1,69 @@
+"""``dcdiag-daemon faults``: the fault history as a table and as JSON, from a history written by hand."""
+
+import json
+import subprocess
+import sys
+
+from dcdiag_daemon.history import FaultHistory, HistoryRecord
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "dcdiag_daemon", *args], capture_output=True, text=True, timeout=60)
+
+
+def history(tmp_path):
+    (tmp_path / "freeze").mkdir()
+    kept = "freeze/20261215T031200.000Z_y-axis_unidentifiable.log"
+    (tmp_path / kept).write_text("(1797139920.000000) can0 080#\n")
+    with FaultHistory(tmp_path) as h:
+        h.append(HistoryRecord("2026-12-15T03:12:00.000Z", "y-axis", 2, "unidentifiable", "raise", float("-inf"),
+                               "RAISE y-axis (node 2) unidentifiable", freeze=kept))
+        h.append(HistoryRecord("2026-12-15T03:12:03.500Z", "y-axis", 2, "unidentifiable", "clear", None,
+                               "CLEAR y-axis (node 2) unidentifiable"))
+        h.append(HistoryRecord("2026-12-15T04:00:00.250Z", "x-axis", 1, "measuring_system", "raise", 7.25,
+                               "RAISE x-axis (node 1) measuring_system", cause="speed sensor gain",
+                               freeze="freeze/20261215T040000.250Z_x-axis_measuring_system.log"))
+    # a line from before the history had cause and freeze fields
+    with open(tmp_path / "history.jsonl", "a") as f:
+        f.write('{"timestamp":"2026-12-15T05:00:00.000Z","drive":"z-axis","node_id":3,"fault":"no_data",'
+                '"action":"raise","metric":0.06,"message":"RAISE z-axis (node 3) no_data"}\n')
+    return kept
+
+
+def test_table_lists_each_raise_with_its_clear_cause_and_freeze_file(tmp_path):
+    history(tmp_path)
+    out = cli("faults", "--state-dir", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    rows = [line.split() for line in out.stdout.splitlines()]
+    assert rows[0] == ["time", "drive", "fault", "metric", "cause", "cleared", "freeze"]
+    assert rows[1] == ["2026-12-15T03:12:00.000Z", "y-axis", "unidentifiable", "-", "-", "2026-12-15T03:12:03.500Z",
+                       "freeze/20261215T031200.000Z_y-axis_unidentifiable.log"]
+    assert rows[2] == ["2026-12-15T04:00:00.250Z", "x-axis", "measuring_system", "7.25", "speed", "sensor", "gain",
+                       "active", "freeze/20261215T040000.250Z_x-axis_measuring_system.log", "(removed)"]
+    assert rows[3] == ["2026-12-15T05:00:00.000Z", "z-axis", "no_data", "0.06", "-", "active", "-"]
+    assert len(rows) == 4
+
+
+def test_json_is_strict_and_complete(tmp_path):
+    kept = history(tmp_path)
+    out = cli("faults", "--state-dir", str(tmp_path), "--json")
+    assert out.returncode == 0, out.stderr
+    faults = json.loads(out.stdout, parse_constant=lambda c: pytest_fail(c))
+    assert [(f["drive"], f["fault"], f["metric"], f["cause"], f["cleared"], f["freeze"], f["freeze_kept"])
+            for f in faults] == [
+        ("y-axis", "unidentifiable", None, None, "2026-12-15T03:12:03.500Z", kept, True),
+        ("x-axis", "measuring_system", 7.25, "speed sensor gain", None,
+         "freeze/20261215T040000.250Z_x-axis_measuring_system.log", False),
+        ("z-axis", "no_data", 0.06, None, None, None, False),
+    ]
+
+
+def pytest_fail(constant):
+    raise AssertionError(f"not strict JSON: {constant}")
+
+
+def test_an_empty_history_and_a_missing_directory(tmp_path):
+    out = cli("faults", "--state-dir", str(tmp_path))
+    assert out.returncode == 0 and out.stdout.startswith("no fault recorded in")
+    out = cli("faults", "--state-dir", str(tmp_path / "nowhere"))
+    assert out.returncode == 1 and "no such directory" in out.stderr and "Traceback" not in out.stderr
