@@ -29,6 +29,8 @@ from ..exitcodes import EXIT_FAILURE, EXIT_OK
 from ..pipeline import Pipeline
 from ..profiles import load_profiles
 from ..status import describe_event
+from ..trace import StepTrace
+from ..traceplot import plot_trace
 
 PERIODIC = 0.01  # s of log time between silence checks and alarm flushes, as live
 
@@ -44,6 +46,12 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("--profiles", nargs="+", required=True, metavar="PATH", help="profile files or folders")
     parser.add_argument("--output", metavar="FILE", help="write the alarm frames the daemon would have sent")
     parser.add_argument("--report", metavar="FILE.json", help="write a report per drive")
+    parser.add_argument("--trace", metavar="STEPS.csv",
+                        help="write one row per step and drive: readings, det A~, eq. 19, verdict, every "
+                        "detector's statistic and estimates")
+    parser.add_argument("--plot", metavar="FILE.png",
+                        help="plot per drive eq. 19 against gamma and each detector's statistic against its "
+                        "threshold, faults shaded (needs matplotlib)")
     parser.add_argument("--node-id", type=lambda t: int(t, 0), default=DEFAULT_NODE_ID, metavar="N",
                         help=f"the daemon's node id for the alarm frames (default {DEFAULT_NODE_ID:#x})")
     parser.set_defaults(run=_do_replay)
@@ -61,6 +69,12 @@ class Replay:
         self.first = self.last = math.nan
         self.error_frames: dict[str, int] = {}
         self._next_periodic = -math.inf
+        self.trace: StepTrace | None = None
+        self._trace_to = None  # (stream, keep) of a trace to start with the pipeline
+
+    def trace_steps(self, stream, keep: bool = False) -> None:
+        """Trace every step (``trace.StepTrace``) into ``stream`` (or none), keeping the series with ``keep``."""
+        self._trace_to = (stream, keep)
 
     @property
     def frames(self) -> int:
@@ -77,6 +91,8 @@ class Replay:
         if self.pipeline is None:
             self.pipeline = Pipeline(self.profiles, t)
             self.first = t
+            if self._trace_to is not None:
+                self.trace = StepTrace(self._trace_to[0], self.pipeline.drives, keep=self._trace_to[1])
         self.last = t
         if is_error:
             self.pipeline.on_error_frame()
@@ -84,6 +100,8 @@ class Replay:
                 self.error_frames[kind] = self.error_frames.get(kind, 0) + 1
         else:
             events = self.pipeline.on_frame(can_id, data, t, is_extended, is_remote)
+            if self.trace is not None:
+                self.trace.observe()
             if events:
                 self._emit(events, t)
         if t >= self._next_periodic:
@@ -143,9 +161,17 @@ def _do_replay(args: argparse.Namespace) -> int:
     check_log_suffix(args.file, "log")
     if args.output:
         check_log_suffix(args.output, "--output")
+    if args.plot:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise UsageError("--plot needs matplotlib: pip install 'dcdiag-daemon[plot]'") from None
     try:
-        with (can.Logger(args.output) if args.output else nullcontext()) as writer:
+        with (can.Logger(args.output) if args.output else nullcontext()) as writer, \
+                (open(args.trace, "w", newline="", encoding="utf-8") if args.trace else nullcontext()) as trace:
             replay = Replay(profiles, args.node_id, _writer_transmit(writer, lambda: replay.last) if writer else None)
+            if trace is not None or args.plot:
+                replay.trace_steps(trace, keep=bool(args.plot))
             _run(replay, args.file)
     except DcdiagError:
         raise
@@ -155,6 +181,12 @@ def _do_replay(args: argparse.Namespace) -> int:
     report = replay.report()
     if args.report:
         Path(args.report).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    if args.plot and replay.trace is not None:
+        try:
+            plot_trace(args.plot, replay.trace)
+        except (OSError, ValueError) as err:
+            print(f"error: --plot {args.plot}: {err}", file=sys.stderr)
+            return EXIT_FAILURE
     print("\n".join(summary_lines(report)))
     return EXIT_OK
 

@@ -2,13 +2,16 @@
 
 A detector is a subclass of ``Detector`` with a ``kind`` (the ``FaultKind``
 it raises), ``judge(sample) -> Judgement`` and ``reset()`` (forget history
-after a gap).  A base class, not a protocol: compiled (setup.py), a call
+after a gap); what it shows beyond that (``threshold()``, ``estimates()``)
+is what ``replay --trace`` and ``--plot`` draw for every detector, new ones
+included.  A base class, not a protocol: compiled (setup.py), a call
 through a base class is a C call, through a protocol a Python one.
 Adding a detector is adding a module here and naming it in ``default_detectors``.
 """
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar
 
 from ..decision import FaultKind, Judgement
@@ -25,6 +28,14 @@ class Detector:
 
     def reset(self) -> None:
         raise NotImplementedError
+
+    def threshold(self) -> float:
+        """What its statistic (a judgement's value) is held against; nan where there is no one number."""
+        return math.nan
+
+    def estimates(self) -> dict[str, float]:
+        """Named estimates it keeps of the drive (a parameter, say), nan while unknown; the same names every step."""
+        return {}
 
 
 def default_detectors(profile: DriveProfile, estimator: StateEstimator | None = None) -> list[Detector]:

@@ -69,6 +69,10 @@ class ConsistencyDetector(Detector):
         self._integral = self._sum_squares = 0.0
         self._since_resum = 0
 
+    def threshold(self) -> float:
+        """SIGMAS: a step fails when z is beyond it."""
+        return SIGMAS
+
     def judge(self, sample: Sample) -> Judgement:
         w, phi = sample.speed, sample.position
         if not (isfinite(w) and isfinite(phi)):

@@ -39,6 +39,10 @@ class IdentifiabilityDetector(Detector):
             return Judgement(None, value, REASONS[verdict])
         return Judgement(value > self._gamma, value, REASONS[verdict])
 
+    def threshold(self) -> float:
+        """gamma: a judged step passes above it."""
+        return self._gamma
+
     def reset(self) -> None:
         """After a gap the previous step's plan is unknown."""
         self._planned_before = None

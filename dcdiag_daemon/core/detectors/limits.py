@@ -40,5 +40,9 @@ class LimitDetector(Detector):
             worst = max(worst, abs(voltage) * u)
         return Judgement(worst <= 1.0, worst, "")
 
+    def threshold(self) -> float:
+        """1: a step fails where a reading is beyond its limit (with the channel's accuracy)."""
+        return 1.0
+
     def reset(self) -> None:
         """Each step stands alone."""

@@ -1,0 +1,122 @@
+"""``replay --trace`` and ``--plot``: the rows against the replay report and against cantools' decoding."""
+
+import csv
+import json
+import math
+import subprocess
+import sys
+
+import cantools
+import can
+import pytest
+
+from dcdiag_daemon.core.decision import FaultKind, Judgement
+from dcdiag_daemon.core.detectors import Detector
+from dcdiag_daemon.pipeline import Pipeline
+from dcdiag_daemon.profiles import load_profiles
+from dcdiag_daemon.trace import STEP_COLUMNS, StepTrace
+
+from .conftest import DRIVES
+
+X_AXIS = str(DRIVES / "x-axis.yaml")
+DB = cantools.database.load_file(str(DRIVES / "dcdiag.dbc"))
+
+
+def cli(*args):
+    out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", *args], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+@pytest.fixture(scope="module")
+def traced(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("trace")
+    log, steps, report, png = (folder / n for n in ("jam.log", "steps.csv", "report.json", "trace.png"))
+    cli("simulate", X_AXIS, "--duration", "3", "--seed", "5", "--fault", "jam:5Nm@1s-2s", "--output", str(log))
+    cli("replay", str(log), "--profiles", X_AXIS, "--trace", str(steps), "--report", str(report), "--plot", str(png))
+    with steps.open() as f:
+        rows = list(csv.DictReader(f))
+    return log, rows, json.loads(report.read_text()), png
+
+
+def number(text):
+    return math.nan if text == "" else float(text)
+
+
+def test_columns(traced):
+    _, rows, _, _ = traced
+    assert list(rows[0]) == list(STEP_COLUMNS) + ["unidentifiable", "measuring_system", "limit_exceeded"]
+
+
+def test_rows_agree_with_the_report(traced):
+    _, rows, report, _ = traced
+    [drive] = report["drives"]
+    verdicts = {}
+    for row in rows:
+        verdicts[row["verdict"]] = verdicts.get(row["verdict"], 0) + 1
+    assert verdicts.pop("pass", 0) + verdicts.pop("fail", 0) == drive["steps_evaluated"]
+    assert verdicts == drive["steps_not_evaluated"]
+    judged = [r for r in rows if r["verdict"] in ("pass", "fail")]
+    least = min(judged, key=lambda r: number(r["eq19"]))
+    assert least["eq19"] == "-inf" == drive["minimum_eq19"]
+    assert float(least["time"]) == drive["minimum_eq19_time"]
+    # the faults column turns on at the raise and off at the clear the report gives
+    [fault] = drive["faults"]
+    on = [float(r["time"]) for r, before in zip(rows[1:], rows) if r["faults"] and not before["faults"]]
+    off = [float(r["time"]) for r, before in zip(rows[1:], rows) if before["faults"] and not r["faults"]]
+    # (the report's times are those of the frame that completed the step: within its 1 ms)
+    assert len(on) == len(off) == 1
+    assert 0 <= fault["raised"] - on[0] < 1e-3 and 0 <= fault["cleared"] - off[0] < 1e-3
+    assert all(r["unidentifiable"] == r["eq19"] for r in rows)
+
+
+def test_readings_are_the_frames_as_cantools_decodes_them(traced):
+    log, rows, _, _ = traced
+    by_time = {}
+    for msg in can.LogReader(str(log)):
+        if msg.arbitration_id in (0x181, 0x281):
+            by_time.setdefault(round(msg.timestamp, 4), {}).update(DB.decode_message(msg.arbitration_id - 1, msg.data))
+    row = rows[1500]
+    signals = by_time[round(float(row["time"]), 4)]
+    assert float(row["current"]) == pytest.approx(signals["CurrentActual"], abs=1e-9)
+    assert float(row["speed"]) == pytest.approx(signals["VelocityActual"], abs=1e-9)
+    assert float(row["planned_speed"]) == pytest.approx(signals["VelocityDemand"], abs=1e-9)
+
+
+def test_plot_is_a_png(traced):
+    *_, png = traced
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+class Estimating(Detector):
+    """A detector of another kind, with estimates: the trace shows it without being told of it."""
+
+    kind = FaultKind.NO_DATA
+
+    def judge(self, sample):
+        return Judgement(True, 2.0 * sample.speed)
+
+    def reset(self):
+        pass
+
+    def estimates(self):
+        return {"R": 1.5, "J": math.nan}
+
+
+def test_a_new_detector_gets_its_columns(tmp_path):
+    profile = load_profiles([X_AXIS])[0]
+    pipeline = Pipeline([profile], 0.0)
+    pipeline.drives[0].diagnosis.detectors.append(Estimating())
+    pipeline.drives[0].diagnosis.debouncers.append(pipeline.drives[0].diagnosis.debouncers[0].__class__(
+        profile.decision))
+    pipeline.drives[0].diagnosis.last_judgements.append(Judgement(None, math.nan))
+    out = tmp_path / "t.csv"
+    with out.open("w") as f:
+        trace = StepTrace(f, pipeline.drives)
+        for t, can_id, data, *_ in [(0.0, 0x80, b""), (0.0001, 0x181, bytes(8)), (0.0002, 0x281, bytes(8)),
+                                    (0.001, 0x80, b"")]:
+            pipeline.on_frame(can_id, data, t)
+            trace.observe()
+    rows = list(csv.DictReader(out.open()))
+    assert list(rows[0])[-3:] == ["no_data", "no_data.R", "no_data.J"]
+    assert [(r["no_data"], r["no_data.R"], r["no_data.J"]) for r in rows] == [("0.0", "1.5", "")]
