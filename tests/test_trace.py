@@ -5,13 +5,14 @@ import json
 import math
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import cantools
 import can
 import pytest
 
 from dcdiag_daemon.core.decision import FaultKind, Judgement
-from dcdiag_daemon.core.detectors import Detector
+from dcdiag_daemon.core.sample import Sample
 from dcdiag_daemon.pipeline import Pipeline
 from dcdiag_daemon.profiles import load_profiles
 from dcdiag_daemon.trace import STEP_COLUMNS, StepTrace
@@ -88,16 +89,14 @@ def test_plot_is_a_png(traced):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-class Estimating(Detector):
-    """A detector of another kind, with estimates: the trace shows it without being told of it."""
+class Estimating:
+    """A detector of a kind the trace was never told of, with estimates (duck-typed: the compiled
+    ``Detector`` base cannot be subclassed from interpreted code)."""
 
     kind = FaultKind.NO_DATA
 
-    def judge(self, sample):
-        return Judgement(True, 2.0 * sample.speed)
-
-    def reset(self):
-        pass
+    def threshold(self):
+        return 3.0
 
     def estimates(self):
         return {"R": 1.5, "J": math.nan}
@@ -105,18 +104,18 @@ class Estimating(Detector):
 
 def test_a_new_detector_gets_its_columns(tmp_path):
     profile = load_profiles([X_AXIS])[0]
-    pipeline = Pipeline([profile], 0.0)
-    pipeline.drives[0].diagnosis.detectors.append(Estimating())
-    pipeline.drives[0].diagnosis.debouncers.append(pipeline.drives[0].diagnosis.debouncers[0].__class__(
-        profile.decision))
-    pipeline.drives[0].diagnosis.last_judgements.append(Judgement(None, math.nan))
+    drive = Pipeline([profile], 0.0).drives[0]
+    real = drive.diagnosis
+    diagnosis = SimpleNamespace(detectors=real.detectors + [Estimating()], last_sample=None, active=[],
+                                last_judgements=[Judgement(None, math.nan, "standstill")] * 3 + [Judgement(True, 0.25)])
+    fake = SimpleNamespace(profile=profile, diagnosis=diagnosis)
     out = tmp_path / "t.csv"
     with out.open("w") as f:
-        trace = StepTrace(f, pipeline.drives)
-        for t, can_id, data, *_ in [(0.0, 0x80, b""), (0.0001, 0x181, bytes(8)), (0.0002, 0x281, bytes(8)),
-                                    (0.001, 0x80, b"")]:
-            pipeline.on_frame(can_id, data, t)
-            trace.observe()
+        trace = StepTrace(f, [fake])
+        diagnosis.last_sample = Sample(0.5, 1.0, 0.0, 0.0, 0.0, math.nan)
+        trace.observe()
+        trace.observe()  # the same step: no second row
     rows = list(csv.DictReader(out.open()))
     assert list(rows[0])[-3:] == ["no_data", "no_data.R", "no_data.J"]
-    assert [(r["no_data"], r["no_data.R"], r["no_data.J"]) for r in rows] == [("0.0", "1.5", "")]
+    assert [(r["time"], r["verdict"], r["no_data"], r["no_data.R"], r["no_data.J"]) for r in rows] == \
+        [("0.5", "standstill", "0.25", "1.5", "")]
