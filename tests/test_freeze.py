@@ -247,3 +247,73 @@ def test_a_read_only_directory_is_said_once(tmp_path):
     finally:
         if os.geteuid() == 0:
             subprocess.run(["umount", str(path)], check=True)
+
+
+CHILD = r"""
+import sys, time
+sys.path.insert(0, sys.argv[2])
+from test_freeze_child import run
+run(sys.argv[1])
+"""
+
+
+def test_kill_9_while_writing_leaves_earlier_files_complete_and_the_history_parseable(tmp_path):
+    """A child records three raises, the history naming each file, and is killed while the third is written."""
+    import signal
+    import sys
+    import textwrap
+
+    from dcdiag_daemon.history import FaultHistory
+
+    helper = tmp_path / "helper"
+    helper.mkdir()
+    (helper / "test_freeze_child.py").write_text(textwrap.dedent(f"""
+        import math, sys, time
+        from dcdiag_daemon.codec import FrameDecoder
+        from dcdiag_daemon.core.decision import FaultKind, Transition
+        from dcdiag_daemon.core.diagnosis import FaultEvent
+        from dcdiag_daemon.freeze.recorder import FreezeRecorder
+        from dcdiag_daemon.freeze.store import FreezeStore
+        from dcdiag_daemon.history import FaultHistory, HistoryRecord
+        from dcdiag_daemon.profiles import load_profiles
+
+        def run(state):
+            profiles = load_profiles([{str(DRIVES / 'x-axis.yaml')!r}, {str(DRIVES / 'y-axis.yaml')!r}])
+            store = FreezeStore(state + "/freeze")
+            store.start()
+            recorder = FreezeRecorder(store, profiles, FrameDecoder(profiles), before=0.2, after=0.5)
+            history = FaultHistory(state)
+            raises = [{T0} + 1.0, {T0} + 2.0, {T0} + 3.0]
+            for k in range(3500):
+                t = {T0} + k * 1e-3
+                for can_id, data in ((0x80, b""), (0x181, bytes(8)), (0x281, bytes(8))):
+                    recorder.on_frame(can_id, data, t)
+                if raises and t >= raises[0]:
+                    event = FaultEvent(raises.pop(0), FaultKind.UNIDENTIFIABLE, Transition.RAISE, -math.inf)
+                    name = recorder.on_raise(0, "x-axis", event)
+                    history.append(HistoryRecord("2026-12-13T13:53:2%d.000Z" % (3 - len(raises)), "x-axis", 1,
+                                                 "unidentifiable", "raise", None, "RAISE", freeze=name))
+                    if not raises:
+                        print("writing", flush=True)
+                        time.sleep(60)  # killed here, its window open, its file a .part
+                recorder.poll(t)
+        """))
+    state = tmp_path / "state"
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(state), str(helper)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline() == "writing\n"
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+    finally:
+        child.kill()
+    records = FaultHistory(state).recent(10)
+    assert [r.freeze is not None for r in records] == [True, True, True]
+    files = sorted((state / "freeze").iterdir())
+    assert [f.name for f in files] == [r.freeze.split("/")[1] for r in records[:2]] + \
+        [records[2].freeze.split("/")[1] + PART_SUFFIX]
+    for f, raised in zip(files[:2], (T0 + 1.0, T0 + 2.0)):
+        steps = [T0 + k * 1e-3 for k in range(3500) if raised - 0.2 <= T0 + k * 1e-3 <= raised + 0.5]
+        assert [m[0] for m in read_back(f)] == pytest.approx([t for t in steps for _ in range(3)], abs=1e-6)
+    store = FreezeStore(state / "freeze")
+    assert store.start() == 1  # the next start removes the incomplete one
+    assert sorted((state / "freeze").iterdir()) == files[:2]

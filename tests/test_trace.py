@@ -3,11 +3,8 @@
 import csv
 import json
 import math
-import subprocess
-import sys
 from types import SimpleNamespace
 
-import cantools
 import can
 import pytest
 
@@ -17,16 +14,8 @@ from dcdiag_daemon.pipeline import Pipeline
 from dcdiag_daemon.profiles import load_profiles
 from dcdiag_daemon.trace import STEP_COLUMNS, StepTrace
 
-from .conftest import DRIVES
+from .test_replay import DB, X_AXIS, cli
 
-X_AXIS = str(DRIVES / "x-axis.yaml")
-DB = cantools.database.load_file(str(DRIVES / "dcdiag.dbc"))
-
-
-def cli(*args):
-    out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", *args], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    return out.stdout
 
 
 @pytest.fixture(scope="module")
