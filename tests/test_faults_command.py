@@ -66,4 +66,4 @@ def test_an_empty_history_and_a_missing_directory(tmp_path):
     out = cli("faults", "--state-dir", str(tmp_path))
     assert out.returncode == 0 and out.stdout.startswith("no fault recorded in")
     out = cli("faults", "--state-dir", str(tmp_path / "nowhere"))
-    assert out.returncode == 1 and "no such directory" in out.stderr and "Traceback" not in out.stderr
+    assert out.returncode == 64 and "no such directory" in out.stderr and "Traceback" not in out.stderr

@@ -13,7 +13,8 @@ import json
 import sys
 from pathlib import Path
 
-from ..exitcodes import EXIT_FAILURE, EXIT_OK
+from ..errors import UsageError
+from ..exitcodes import EXIT_OK
 from ..history import CLEAR, HISTORY_FILENAME, RAISE, FaultHistory, HistoryRecord, state_directory
 
 ALL = 10**9  # records read back: the history is bounded on disk, so all of it
@@ -67,9 +68,7 @@ def table(faults: list[dict]) -> list[str]:
 def _do_faults(args: argparse.Namespace) -> int:
     directory = Path(args.state_dir) if args.state_dir else state_directory()
     if not directory.is_dir():
-        print(f"error: {directory}: no such directory (the daemon's state directory: give --state-dir DIR)",
-              file=sys.stderr)
-        return EXIT_FAILURE
+        raise UsageError(f"{directory}: no such directory (the daemon's state directory: give --state-dir DIR)")
     history = FaultHistory(directory)
     faults = fault_list(history.recent(ALL), directory)
     if history.skipped_lines:
