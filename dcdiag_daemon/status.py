@@ -51,6 +51,7 @@ class DriveStatus:
     last_fault: str
     last_fault_time: float | None
     minimum: float = math.nan  # the least eq. 19 value judged since the start
+    detectors: dict[str, float] = field(default_factory=dict)  # each detector's statistic of the last step, by kind
 
     @property
     def margin(self) -> float:
@@ -70,6 +71,7 @@ class Snapshot:
     errors: int  # exceptions caught on the receive path
     drives: tuple[DriveStatus, ...]
     events: tuple[EventLine, ...]
+    publisher: dict[str, int] = field(default_factory=dict)  # MQTT (sparkplug/edge.py): what it sent, dropped
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -178,6 +180,7 @@ def _drive_status(drive: Drive, history: _DriveHistory) -> DriveStatus:
         not_evaluated=dict(d.not_evaluated), malformed=dict(drive.malformed),
         spark=tuple(history.spark), last_fault=history.last_fault, last_fault_time=history.last_fault_time,
         minimum=d.minimum if d.steps_judged else nan,
+        detectors={det.kind.label: j.value for det, j in zip(d.detectors, d.last_judgements)},
     )
 
 

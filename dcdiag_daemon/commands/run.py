@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -22,7 +23,7 @@ import can
 from rich.console import Console
 
 from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL
-from .. import compiled
+from .. import __version__, compiled
 from ..bus import BusSettings, link_is_up, open_bus, resolve_settings
 from ..codec import DEFAULT_NODE_ID, SHIPPED_DRIVES, SYNC_ID
 from ..core.decision import Transition
@@ -40,6 +41,8 @@ from ..pipeline import Pipeline
 from ..profiles import load_profiles
 from ..reporting import LineReporter, one_line, under_journal
 from ..simulated_frames import FrameEncoder, SimulatedDrive, common_step
+from ..sparkplug.settings import DEFAULT_RATE as DEFAULT_MQTT_RATE
+from ..sparkplug.settings import config_path as mqtt_config_path, resolve as resolve_mqtt
 from ..status import clock_text, describe_event, summary_line
 from ..status_socket import StatusServer, StatusSocketError, default_socket_path
 
@@ -92,6 +95,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     daemon.add_argument("--no-tui", action="store_true",
                         help="plain lines with syslog priorities, as under journald")
     daemon.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    mqtt = parser.add_argument_group(
+        "MQTT (Sparkplug B edge node; flags win over mqtt.conf beside the profiles; credentials from "
+        "--mqtt-credentials FILE, $CREDENTIALS_DIRECTORY/mqtt or $DCDIAG_MQTT_USERNAME/$DCDIAG_MQTT_PASSWORD)")
+    mqtt.add_argument("--mqtt", metavar="URL", help="publish to the broker at mqtt://HOST[:PORT] or mqtts://HOST[:PORT] "
+                      "(default: off)")
+    mqtt.add_argument("--mqtt-group", metavar="ID", help="Sparkplug group id (default: the host name)")
+    mqtt.add_argument("--mqtt-node", metavar="ID", help="Sparkplug edge node id (default: the host name)")
+    mqtt.add_argument("--mqtt-rate", type=float, metavar="HZ",
+                      help=f"value updates (DDATA) per drive and second at most; raises and clears go at once "
+                      f"(default {DEFAULT_MQTT_RATE:g})")
+    mqtt.add_argument("--mqtt-ca", metavar="FILE", help="mqtts: the CA certificate of the broker's (default: the system's)")
+    mqtt.add_argument("--mqtt-credentials", metavar="FILE",
+                      help="the broker's user name (first line) and password (second line)")
     daemon.add_argument("--demo", action="store_true",
                         help="judge a simulated three-axis machine on python-can's virtual bus (one axis jams); "
                         f"without a terminal and --duration it runs {DEMO_DURATION:g} s")
@@ -176,6 +192,7 @@ def run_daemon(args: argparse.Namespace) -> int:
         machine = _demo_machine(profiles) if args.demo else None
         start = time.time()
         pipeline = Pipeline(profiles, start)
+        edge = _edge_node(args, paths)
     except DcdiagError as err:
         message = one_line(str(err))
         print(f"<3>error: {message}" if plain else f"error: {message}", file=sys.stderr)
@@ -194,6 +211,8 @@ def run_daemon(args: argparse.Namespace) -> int:
 
     def record(drive, event, now):
         faults_seen.append((drive.profile.name, event, now))
+        if edge is not None:
+            edge.offer_event(drive.profile.name, event)
         if history is None:
             return
         history.append(HistoryRecord(
@@ -210,6 +229,9 @@ def run_daemon(args: argparse.Namespace) -> int:
             notifier.ready()
 
     def on_snapshot(snap):
+        if edge is not None:
+            snap = replace(snap, publisher=edge.counts_dict())
+            edge.offer_snapshot(snap)
         notifier.status(summary_line(snap))
         if status_server is not None:
             status_server.publish(snap)
@@ -268,12 +290,16 @@ def run_daemon(args: argparse.Namespace) -> int:
         player.start()
     if live is not None:
         live.start()
+    if edge is not None:
+        edge.start()
     try:
         daemon.run()
     except Exception:  # noqa: BLE001 - a runtime failure: systemd restarts us
         log.exception("dcdiag-daemon failed")
         return EXIT_FAILURE
     finally:
+        if edge is not None:
+            edge.stop()
         if live is not None:
             live.stop()
         if status_server is not None:
@@ -287,6 +313,17 @@ def run_daemon(args: argparse.Namespace) -> int:
     if machine is not None or duration is not None:
         print("\n".join(closing_summary(daemon, faults_seen, machine)))
     return EXIT_OK
+
+
+def _edge_node(args: argparse.Namespace, paths: list[str]):
+    """The Sparkplug B edge node of --mqtt or mqtt.conf, not started; None when MQTT is off."""
+    settings = resolve_mqtt(args.mqtt, args.mqtt_group, args.mqtt_node, args.mqtt_rate, args.mqtt_ca,
+                            args.mqtt_credentials, mqtt_config_path(paths))
+    if settings is None:
+        return None
+    from ..sparkplug.edge import EdgeNode  # paho and protobuf are loaded only where MQTT is on
+
+    return EdgeNode(settings, __version__)
 
 
 def _terminal_alive() -> bool:
