@@ -217,12 +217,12 @@ def _count(value: int, label: str, style: str = "") -> Text:
     return Text.assemble((str(value), style if value else ""), f" {label}")
 
 
-def header(snapshot: Snapshot) -> Text:
+def header(snapshot: Snapshot, title: str = "dcdiag-daemon") -> Text:
     s = snapshot
     f, a = s.frames, s.alarms
     load = "n/a" if math.isnan(s.load_percent) else f"{s.load_percent:.1f} %"
     title = Text.assemble(
-        ("dcdiag-daemon", "bold"), "  bus ", (s.bus, "bold"), " ", (s.bus_state, BUS_STYLES.get(s.bus_state, WARN)),
+        (title, "bold"), "  bus ", (s.bus, "bold"), " ", (s.bus_state, BUS_STYLES.get(s.bus_state, WARN)),
         f"  load {load}  {s.frames_per_s:.0f} frames/s  ", (clock_text(s.time), "dim"))
     kinds = ", ".join(f"{kind} {n}" for kind, n in sorted(s.error_frames.items()))
     frames = Text.assemble(
@@ -238,7 +238,15 @@ def header(snapshot: Snapshot) -> Text:
         "; ", _count(a.get("send_errors", 0), "send errors", BAD), "; ",
         _count(a.get("suppressed_listen_only", 0), "suppressed (listen-only)"), "; receive path ",
         _count(s.errors, "errors", BAD))
-    return Text("\n").join([title, frames, alarms])
+    lines = [title, frames, alarms]
+    if s.publisher:  # MQTT is on (sparkplug/edge.py)
+        p = s.publisher
+        lines.append(Text.assemble(
+            "mqtt ", f"{p.get('published', 0)} published; ",
+            _count(p.get("dropped_values", 0) + p.get("dropped_queue_full", 0), "dropped", WARN), "; ",
+            f"{p.get('events_stored', 0)} events kept while away, ", _count(p.get("events_lost", 0), "lost", BAD),
+            f", {p.get('events_historical', 0)} sent as historical"))
+    return Text("\n").join(lines)
 
 
 def event_lines(events: Sequence[EventLine], shown: int = EVENTS_SHOWN) -> Text:
@@ -250,13 +258,14 @@ def event_lines(events: Sequence[EventLine], shown: int = EVENTS_SHOWN) -> Text:
 class StatusView:
     """A snapshot as a rich renderable that lays itself out for the width it is printed at."""
 
-    def __init__(self, snapshot: Snapshot, events: int = EVENTS_SHOWN):
+    def __init__(self, snapshot: Snapshot, events: int = EVENTS_SHOWN, title: str = "dcdiag-daemon"):
         self.snapshot = snapshot
         self.events = events
+        self.title = title
 
     def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
         s = self.snapshot
-        parts = [header(s), Text()]
+        parts = [header(s, self.title), Text()]
         parts.append(drive_table(s, options.max_width) if s.drives else Text("no drives", "dim"))
         parts += [Text(), event_lines(s.events, self.events)]
         yield Group(*parts)
@@ -265,6 +274,21 @@ class StatusView:
 def render(snapshot: Snapshot, events: int = EVENTS_SHOWN) -> StatusView:
     """The live view of one snapshot: header, one table row per drive, the last events."""
     return StatusView(snapshot, events)
+
+
+class FleetView:
+    """Many gateways' snapshots (``monitor --mqtt``): one section each, titled, as the daemon draws itself."""
+
+    def __init__(self, sections: Sequence[tuple[str, Snapshot]], events: int = 3):
+        self.sections = sections
+        self.events = events
+
+    def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
+        if not self.sections:
+            yield Text("no gateway heard yet", "dim")
+        for title, snapshot in self.sections:
+            yield StatusView(snapshot, self.events, title)
+            yield Text()
 
 
 # -- on screen ------------------------------------------------------------------
@@ -280,8 +304,10 @@ class LiveView:
     """
 
     def __init__(self, console: Console, *, max_fps: float = 4.0, clock: Callable[[], float] = time.monotonic,
-                 events: int = EVENTS_SHOWN):
+                 events: int = EVENTS_SHOWN, draw: Callable = render):
+        """``draw(what, events)`` makes the renderable of what :meth:`update` is given (default: a snapshot)."""
         self.console = console
+        self.draw = draw
         self.min_interval = 1.0 / max_fps if max_fps else 0.0
         self.clock = clock
         self.events = events
@@ -306,7 +332,7 @@ class LiveView:
     def _draw(self, snapshot: Snapshot, now: float) -> None:
         self._pending = None
         self._drawn_at = now
-        self._live.update(render(snapshot, self.events), refresh=True)
+        self._live.update(self.draw(snapshot, self.events), refresh=True)
 
     def stop(self) -> None:
         """Draw what is pending and leave the last view on screen."""

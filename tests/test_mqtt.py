@@ -10,6 +10,7 @@ its schema) and from the demo machine (its second axis jams).
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -244,3 +245,148 @@ def test_credentials_in_the_url_are_refused_as_a_configuration_error():
                              "--mqtt", "mqtt://user:secret@127.0.0.1"], capture_output=True, text=True)
     assert result.returncode == 78
     assert "carries credentials" in result.stderr and "Traceback" not in result.stderr
+
+
+class JournalReader:
+    """The daemon's stderr lines as they come, kept in order (a thread reads them)."""
+
+    def __init__(self, process: subprocess.Popen):
+        import threading
+
+        self.lines: list[str] = []
+        self.thread = threading.Thread(target=self._read, args=(process.stderr,), daemon=True)
+        self.thread.start()
+
+    def _read(self, stream):
+        for line in stream:
+            self.lines.append(line.rstrip("\n"))
+
+    def faults(self) -> list[tuple[str, str, bool]]:
+        """(drive, kind, raised) of each RAISE and CLEAR line of a drive."""
+        out = []
+        for line in list(self.lines):
+            words = re.sub(r"^<\d>", "", line).split()
+            if words and words[0] in ("RAISE", "CLEAR") and len(words) > 4 and words[2] == "(node":
+                out.append((words[1], words[4].rstrip(":"), words[0] == "RAISE"))
+        return out
+
+
+def published_faults(recorder: Recorder) -> list[tuple[str, str, bool, bool]]:
+    """(drive, kind, raised, historical) of every fault metric of every DDATA, in the order heard."""
+    out = []
+    with recorder.lock:
+        messages = list(recorder.messages)
+    for topic, decoded in messages:
+        if topic.split("/")[2] != "DDATA":
+            continue
+        for name, m in metrics(decoded).items():
+            if name.startswith("faults/") and name.count("/") == 1:
+                out.append((topic.split("/")[-1], name.split("/")[1], m["boolean_value"],
+                            m.get("is_historical", False)))
+    return out
+
+
+def test_broker_restart_mid_run_loses_and_duplicates_no_fault_event(tmp_path, decoder):
+    broker = Broker(tmp_path).start()
+    recorder = Recorder(broker, decoder, persistent=True)  # its session, and what is queued for it, survive
+    daemon = start_daemon(broker.url, duration=200)
+    journal = JournalReader(daemon)
+    try:
+        wait_until(lambda: len(published_faults(recorder)) >= 2, 90)  # a jam raised and cleared, live
+        broker.stop()
+        during = len(journal.faults())
+        wait_until(lambda: len(journal.faults()) >= during + 2, 90)  # the next jam while the broker is away
+        broker.start()
+        wait_until(lambda: any(h for *_, h in published_faults(recorder)), 90)
+        wait_until(lambda: len(published_faults(recorder)) >= len(journal.faults()), 60)
+    finally:
+        stop(daemon)
+        recorder.close()
+        broker.stop()
+    said = journal.faults()
+    heard = published_faults(recorder)
+    for drive in {d for d, *_ in said} | {d for d, *_ in heard}:
+        assert [(k, r) for d, k, r, _ in heard if d == drive] == [(k, r) for d, k, r in said if d == drive], drive
+    historical = [(d, k, r) for d, k, r, h in heard if h]
+    assert historical and historical == said[during:during + len(historical)]
+    assert any("connected again" in line for line in journal.lines)
+
+
+def never_reading_peer():
+    """A TCP server that accepts, answers CONNECT with a CONNACK unread, and never reads a byte."""
+    import socket
+    import threading
+
+    server = socket.socket()
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # the accepted socket inherits it: fills soon
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    accepted = []
+
+    def serve():
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            accepted.append(conn)
+            conn.sendall(b"\x20\x02\x00\x00")  # CONNACK, session not present, accepted (MQTT 3.1.1, 3.2)
+
+    threading.Thread(target=serve, daemon=True).start()
+    return server, accepted
+
+
+def test_a_broker_that_never_reads_leaves_the_receive_path_alone_and_drops_are_counted(tmp_path):
+    from dcdiag_daemon.status_socket import follow
+
+    server, accepted = never_reading_peer()
+    sock = tmp_path / "status.sock"
+    daemon = start_daemon(f"mqtt://127.0.0.1:{server.getsockname()[1]}", "--mqtt-rate", "100",
+                          "--status-socket", str(sock), duration=40)
+    try:
+        wait_until(sock.exists, 60)
+        with follow(sock) as snapshots:
+            first = next(snapshots)
+            for snapshot in snapshots:
+                if snapshot.publisher.get("dropped_values", 0) > 0:
+                    break
+        out, err = daemon.communicate(timeout=90)
+    finally:
+        stop(daemon)
+        server.close()
+    assert accepted  # it did connect
+    assert snapshot.publisher["dropped_values"] > 0 and snapshot.publisher["published"] > 0
+    judged = sum(d.steps_judged for d in snapshot.drives)
+    assert judged > sum(d.steps_judged for d in first.drives)
+    assert "demo: y-axis jammed" in out and "caught" in out  # judged and alarmed on time all along
+    assert "Traceback" not in err
+
+
+def test_the_fleet_monitor_follows_every_gateway_of_its_group_read_only(broker, decoder):
+    recorder = Recorder(broker, decoder)
+    gateways = [subprocess.Popen(
+        [sys.executable, "-m", "dcdiag_daemon", "--demo", "--no-tui", "--duration", "60", "--mqtt", broker.url,
+         "--mqtt-group", group, "--mqtt-node", node],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for group, node in
+        [(GROUP, "gw1"), (GROUP, "gw2"), ("other", "gw3")]]
+    monitor = subprocess.Popen([sys.executable, "-m", "dcdiag_daemon", "monitor", "--mqtt", broker.url,
+                                "--group", GROUP], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    try:
+        wait_until(lambda: len(recorder.of("DBIRTH")) == 9, 90)
+        for line in monitor.stdout:
+            lines.append(line)
+            if "6 drives" in line and "steps judged" in line and not line.startswith("0 gateways"):
+                if int(line.split("; ")[2].split()[0]) > 0:
+                    break
+    finally:
+        monitor.send_signal(signal.SIGINT)
+        monitor.communicate(timeout=20)
+        for g in gateways:
+            g.send_signal(signal.SIGTERM)
+            g.wait(30)
+    recorder.close()
+    assert lines[-1].startswith("2 gateways (2 online); 6 drives; ")
+    assert monitor.returncode == 0
+    # read-only: nothing on the broker came from the monitor (it has no topic of its own to publish on)
+    assert not [t for t in recorder.topics() if "/NCMD/" in t or "/DCMD/" in t or "/STATE" in t]

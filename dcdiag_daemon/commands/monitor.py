@@ -16,12 +16,16 @@ from typing import TextIO
 
 from rich.console import Console
 
-from ..exitcodes import EXIT_FAILURE, EXIT_OK
-from ..liveview import LiveView
+from ..errors import DcdiagError
+from ..exitcodes import EXIT_FAILURE, EXIT_OK, exit_status
+from ..liveview import FleetView, LiveView
+from ..reporting import one_line
+from ..sparkplug.settings import subscriber_settings
 from ..status_socket import DEFAULT_RUNTIME_DIRECTORY, SOCKET_NAME, default_socket_path, follow
 from ..status import Snapshot, summary_line
 
 SUMMARY_INTERVAL = 1.0  # s between summary lines off a terminal
+FLEET_REDRAW = 0.25  # s between redraws of the fleet view
 
 
 def add_subparser(subparsers) -> None:
@@ -35,6 +39,14 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("--socket", metavar="PATH",
                         help=f"the daemon's status socket (default: $RUNTIME_DIRECTORY/{SOCKET_NAME}, "
                         f"else {DEFAULT_RUNTIME_DIRECTORY}/{SOCKET_NAME})")
+    fleet = parser.add_argument_group(
+        "fleet (every gateway publishing to a broker, read-only; credentials from --mqtt-credentials FILE "
+        "or $DCDIAG_MQTT_USERNAME/$DCDIAG_MQTT_PASSWORD)")
+    fleet.add_argument("--mqtt", metavar="URL", help="follow the Sparkplug B edge nodes at mqtt://HOST[:PORT] "
+                       "or mqtts://HOST[:PORT] instead of one daemon's socket")
+    fleet.add_argument("--group", metavar="ID", help="only this Sparkplug group (default: every group)")
+    fleet.add_argument("--mqtt-ca", metavar="FILE", help="mqtts: the CA certificate of the broker's")
+    fleet.add_argument("--mqtt-credentials", metavar="FILE", help="user name (first line) and password (second)")
     parser.set_defaults(run=_do_monitor)
 
 
@@ -56,7 +68,46 @@ def print_summaries(snapshots: Iterable[Snapshot], stream: TextIO, interval: flo
             stream.flush()
 
 
+def fleet_summary(sections: list[tuple[str, Snapshot]]) -> str:
+    """One line of the whole fleet: gateways, drives, faults."""
+    drives = [d for _, s in sections for d in s.drives]
+    faults = [f"{title}/{d.name}:{k}" for title, s in sections for d in s.drives for k in d.active]
+    online = sum(1 for _, s in sections if s.bus_state != "offline")
+    return (f"{len(sections)} gateways ({online} online); {len(drives)} drives; "
+            f"{sum(d.steps_judged for d in drives)} steps judged; faults: {', '.join(faults) if faults else 'none'}")
+
+
+def _do_fleet(args: argparse.Namespace) -> int:
+    from ..sparkplug.fleet import FleetSubscriber  # paho and protobuf only where asked for
+
+    try:
+        subscriber = FleetSubscriber(subscriber_settings(args.mqtt, args.mqtt_ca, args.mqtt_credentials), args.group)
+        subscriber.start()
+    except DcdiagError as err:
+        print(f"error: {one_line(str(err))}", file=sys.stderr)
+        return exit_status(err)
+    try:
+        if sys.stdout.isatty():
+            with LiveView(Console(), draw=lambda sections, events: FleetView(sections)) as view:
+                while True:
+                    view.update(subscriber.sections())
+                    time.sleep(FLEET_REDRAW)
+        while True:
+            sys.stdout.write(fleet_summary(subscriber.sections()) + "\n")
+            sys.stdout.flush()
+            time.sleep(SUMMARY_INTERVAL)
+    except KeyboardInterrupt:
+        return EXIT_OK
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
+    finally:
+        subscriber.close()
+
+
 def _do_monitor(args: argparse.Namespace) -> int:
+    if args.mqtt is not None:
+        return _do_fleet(args)
     path = args.socket or default_socket_path()
     try:
         with follow(path) as snapshots:

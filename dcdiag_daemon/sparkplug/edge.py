@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import socket
 import threading
 import time
 from collections import deque
@@ -51,6 +52,7 @@ STORE_SIZE = 10_000  # fault events kept while the broker is away
 BACKOFF = (0.5, 1.0, 2.0, 5.0, 10.0, 30.0)  # s between connection attempts, then 30 s
 CONNACK_TIMEOUT = 10.0  # s from CONNECT to CONNACK before the attempt counts as failed
 KEEPALIVE = 30  # s; paho sends PINGREQ and drops a link that stays silent for 1.5 x this
+SEND_BUFFER = 32 * 1024  # bytes the kernel may hold unsent: a broker that stops reading shows in seconds
 LOOP_WAIT = 0.02  # s the thread waits for the network or for the queue: what "at once" costs
 STOP_FLUSH = 2.0  # s the stop waits for NDEATH to leave
 
@@ -207,6 +209,7 @@ class EdgeNode:
         client.on_disconnect = self._on_disconnect
         client.on_message = self._on_message
         client.on_publish = self._on_publish
+        client.on_socket_open = _bound_send_buffer
         self._connect_started = now
         try:
             client.connect(s.host, s.port, keepalive=KEEPALIVE)
@@ -421,6 +424,11 @@ class EdgeNode:
         client.disconnect()
         client.loop(timeout=LOOP_WAIT)
         self._client = None
+
+
+def _bound_send_buffer(client, userdata, sock) -> None:
+    """Keep the kernel's send buffer small: beyond it paho holds the packet and ``want_write()`` says so."""
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
 
 
 def _as_historical(record: _FaultRecord) -> _FaultRecord:

@@ -151,13 +151,28 @@ def resolve(url: str | None, group: str | None, node: str | None, rate: float | 
     ca, where = pick(ca, "ca")
     if ca is not None and not Path(ca).is_file():
         raise MqttConfigError(f"{where}: no CA certificate file {ca}")
-    username = password = None
     credentials, _ = pick(credentials, "credentials")
-    loaded = Path(environ["CREDENTIALS_DIRECTORY"]) / CREDENTIAL_NAME if environ.get("CREDENTIALS_DIRECTORY") else None
-    if credentials is not None:
-        username, password = read_credentials(Path(credentials))
-    elif loaded is not None and loaded.is_file():
-        username, password = read_credentials(loaded)
-    elif environ.get("DCDIAG_MQTT_USERNAME"):
-        username, password = environ["DCDIAG_MQTT_USERNAME"], environ.get("DCDIAG_MQTT_PASSWORD", "")
+    username, password = find_credentials(credentials, environ)
     return MqttSettings(host, port, tls, group, node, rate, ca, username, password)
+
+
+def find_credentials(path: str | None, environ: Mapping[str, str] = os.environ) -> tuple[str | None, str | None]:
+    """(user, password) from ``path``, else systemd's credential, else the environment; else (None, None)."""
+    loaded = Path(environ["CREDENTIALS_DIRECTORY"]) / CREDENTIAL_NAME if environ.get("CREDENTIALS_DIRECTORY") else None
+    if path is not None:
+        return read_credentials(Path(path))
+    if loaded is not None and loaded.is_file():
+        return read_credentials(loaded)
+    if environ.get("DCDIAG_MQTT_USERNAME"):
+        return environ["DCDIAG_MQTT_USERNAME"], environ.get("DCDIAG_MQTT_PASSWORD", "")
+    return None, None
+
+
+def subscriber_settings(url: str, ca: str | None, credentials: str | None,
+                        environ: Mapping[str, str] = os.environ) -> MqttSettings:
+    """The broker of ``monitor --mqtt URL``: a subscriber has no group or node id of its own."""
+    host, port, tls = parse_url(url)
+    if ca is not None and not Path(ca).is_file():
+        raise MqttConfigError(f"--mqtt-ca: no CA certificate file {ca}")
+    username, password = find_credentials(credentials, environ)
+    return MqttSettings(host, port, tls, group="", node="", ca_file=ca, username=username, password=password)
