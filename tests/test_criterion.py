@@ -36,7 +36,7 @@ def test_eq19_at_cruise_matches_method_md(criterion):
     verdict, value = criterion.evaluate(150.0, 150.0)
     assert verdict is Verdict.EVALUATED
     assert value == pytest.approx(0.469899, rel=1e-5)
-    assert criterion.identifiable(value)
+    assert value > criterion.gamma  # the step passes
 
 
 def test_worked_example_value(criterion):
@@ -47,7 +47,7 @@ def test_worked_example_value(criterion):
 def test_command_beyond_twice_the_speed_is_unidentifiable(criterion):
     verdict, value = criterion.evaluate(100.0, 250.0)
     assert verdict is Verdict.EVALUATED and value < 0
-    assert not criterion.identifiable(value)
+    assert value <= criterion.gamma
 
 
 def test_standstill_is_not_evaluated(criterion):
@@ -62,7 +62,7 @@ def test_commanded_but_not_moving_is_judged_unidentifiable(criterion):
         verdict, value = criterion.evaluate(w, w_star)
         assert verdict is Verdict.STALLED and verdict.judged
         assert value == -math.inf
-        assert not criterion.identifiable(value)
+        assert value <= criterion.gamma
 
 
 def test_the_first_step_of_a_start_is_not_a_stall(criterion):

@@ -126,7 +126,3 @@ class Criterion:
         if verdict is _STALLED:
             return verdict, _MINUS_INF
         return verdict, _NAN
-
-    def identifiable(self, minimum: float) -> bool:
-        """The decision of eq. 19 for a window's minimum: min > gamma."""
-        return minimum > self.gamma

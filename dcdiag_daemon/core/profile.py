@@ -1,4 +1,4 @@
-"""What the estimator knows about one drive: the data of a drive profile.
+"""One drive as dcdiag knows it: the data of a drive profile.
 
 These are plain values, already validated by the loader
 (``dcdiag_daemon.profiles``); the core never reads a file.
@@ -51,12 +51,14 @@ class Limits:
 
 @dataclass(frozen=True)
 class DecisionSettings:
-    """Debounce and hysteresis of a decision, counted in evaluated steps.
+    """Debounce and hysteresis of a decision, counted in judged steps.
 
     A fault is raised when at least ``raise_count`` of the last ``window``
-    evaluated steps fail, and cleared after ``clear_count`` consecutive
-    evaluated steps pass.  The eq. 19 value reported with a decision is the
-    paper's minimum over the window.
+    judged steps fail, and cleared after ``clear_count`` judged steps in a
+    row pass (steps that are not judged, e.g. at rest, count for neither).
+    This replaces eq. 19's min_k > gamma, which one noisy step would fail.
+    The value reported with a raise is that of the step that completed the
+    count (``FaultEvent.value``), not a minimum over the window.
     """
 
     window: int = 20
