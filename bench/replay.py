@@ -1,15 +1,28 @@
 """Replay (``commands.replay``, as the command reads the file) against LogReader's bare iteration.
 
 The candump log holds the eight drives' frames (``drives.stream``), written
-once with python-can's own writer into the cache.  Both passes read the same
-file in the same run; the second file read finds it in the page cache like
-the first, since the first pass warms it.
+once with python-can's own writer into the cache.  Four passes over it,
+interleaved and each the best of three, as the pipeline benchmark does (a
+neighbour's burst of load slows one pass, not the comparison; the first
+warms the page cache for all):
+
+* ``logreader``: python-can's ``LogReader`` alone, a ``can.Message`` a line;
+* ``parser``: replay's own .log parser alone (``candump.read_candump``);
+* ``judging``: replay's judging alone (``Replay.feed_frame``: pipeline,
+  alarms, fault log), fed frames parsed beforehand in chunks, off the clock;
+* ``replay``: the two together, as ``dcdiag-daemon replay`` runs them.
+
+"Replay is faster than LogReader" then says what it measures: the parser
+costs less per line than LogReader, and the judging what is left.
 """
 
 from __future__ import annotations
 
+from itertools import islice
+
 import can
 
+from dcdiag_daemon.candump import read_candump
 from dcdiag_daemon.codec import DEFAULT_NODE_ID
 from dcdiag_daemon.commands.replay import Replay, replay_file
 
@@ -17,6 +30,8 @@ from . import drives
 from .common import Stopwatch, rate, result
 
 TARGET_SHARE = 0.8
+ROUNDS = 3
+CHUNK = 100_000  # frames parsed ahead of the judging pass at a time: memory stays bounded
 T0 = 1_700_000_000.0  # log time of the first frame, as a recording's epoch timestamps
 
 
@@ -33,12 +48,27 @@ def log_file(n_frames: int):
     return path
 
 
-def bare(path) -> tuple[int, float]:
+def read_only(frames) -> tuple[int, float]:
+    """(frames, seconds) of iterating ``frames()``, a reader of the log, and nothing else."""
     n = 0
     with Stopwatch() as watch:
-        for _ in can.LogReader(str(path)):
+        for _ in frames():
             n += 1
     return n, watch.seconds
+
+
+def judging(path, profiles) -> tuple[int, float]:
+    """Seconds of ``Replay.feed_frame`` over every frame, the parsing between the chunks not counted."""
+    r = Replay(profiles, DEFAULT_NODE_ID)
+    frames = read_candump(str(path))
+    seconds = 0.0
+    while chunk := list(islice(frames, CHUNK)):
+        feed = r.feed_frame
+        with Stopwatch() as watch:
+            for frame in chunk:
+                feed(*frame)
+        seconds += watch.seconds
+    return r.frames, seconds
 
 
 def replay(path, profiles) -> tuple[int, float, Replay]:
@@ -53,15 +83,24 @@ def run(quick: bool) -> dict:
     n = 10**6 if quick else 10**7
     path = log_file(n)
     profiles = drives.eight_drives()
-    read, read_seconds = bare(path)
-    replayed, replay_seconds, r = replay(path, profiles)
-    bare_rate, replay_rate = rate(read, read_seconds), rate(replayed, replay_seconds)
-    share = replay_rate / bare_rate
+    best = dict.fromkeys(("logreader", "parser", "judging", "replay"), float("inf"))
+    counts = {}
+    for _ in range(ROUNDS):
+        for name, measure in (("logreader", lambda: read_only(lambda: can.LogReader(str(path)))),
+                              ("parser", lambda: read_only(lambda: read_candump(str(path)))),
+                              ("judging", lambda: judging(path, profiles))):
+            counts[name], seconds = measure()
+            best[name] = min(best[name], seconds)
+        counts["replay"], seconds, r = replay(path, profiles)
+        best["replay"] = min(best["replay"], seconds)
+    frames = counts["logreader"]
+    assert all(count == frames for count in counts.values()), counts  # every pass read the whole log
+    share = rate(frames, best["replay"]) / rate(frames, best["logreader"])
     report = r.report()
-    figures = {"frames": read, "log_bytes": path.stat().st_size, "logreader_frames_per_s": round(bare_rate),
-               "replay_frames_per_s": round(replay_rate), "share": round(share, 3),
-               "logreader_us_per_frame": round(1e6 * read_seconds / read, 3),
-               "replay_us_per_frame": round(1e6 * replay_seconds / replayed, 3),
+    figures = {"frames": frames, "log_bytes": path.stat().st_size, "rounds": ROUNDS,
+               "logreader_frames_per_s": round(rate(frames, best["logreader"])),
+               "replay_frames_per_s": round(rate(frames, best["replay"])), "share": round(share, 3),
+               **{f"{name}_us_per_frame": round(1e6 * seconds / frames, 3) for name, seconds in best.items()},
                "steps_judged": sum(d["steps_evaluated"] for d in report["drives"]),
                "faults": sum(len(d["faults"]) for d in report["drives"])}
     return result("replay", figures, f"replay >= {TARGET_SHARE:g} x LogReader's bare rate", share >= TARGET_SHARE,
