@@ -26,6 +26,8 @@ from .errors import DataError, ProfileError
 SYNC_ID = 0x080  # CANopen SYNC
 EMCY_BASE = 0x080  # CANopen EMCY: 0x080 + node id
 EXTENDED: Final = 1 << 31  # route key bit of 29-bit frames
+MAX_STANDARD_ID: Final = 0x7FF  # 11 bits
+MAX_EXTENDED_ID: Final = 0x1FFFFFFF  # 29 bits
 
 Payload = bytes | bytearray  # python-can's Message.data is a bytearray, a log reader's frames bytes
 
@@ -171,13 +173,26 @@ class FrameDecoder:
                 except KeyError:
                     raise ProfileError(profile.source, key_name,
                                        f"no signal {ref.signal!r} in message {ref.message} of {layout.dbc}") from None
-                key = route_key(message.frame_id + layout.id_offset, message.is_extended_frame)
+                can_id = message.frame_id + layout.id_offset
+                bits, limit = (29, MAX_EXTENDED_ID) if message.is_extended_frame else (11, MAX_STANDARD_ID)
+                if can_id > limit:
+                    raise ProfileError(profile.source, key_name,
+                                       f"COB-ID {can_id:#x} ({message.name}'s {message.frame_id:#x} + id_offset "
+                                       f"{layout.id_offset:#x}) is beyond {bits} bits (at most {limit:#x})")
+                key = route_key(can_id, message.is_extended_frame)
                 if key == route_key(SYNC_ID, False) and self.sync_drives:
                     raise ProfileError(profile.source, key_name, "frame id 0x080 is the SYNC frame")
                 entry = wanted.setdefault(key, (message, [], []))
                 if entry[0].name != message.name or entry[0].length != message.length:
                     raise ProfileError(profile.source, key_name,
                                        f"frame id {key & ~EXTENDED:#x} is already {entry[0].name} of another profile")
+                for other, other_signal in zip(entry[1], entry[2]):
+                    if other.drive != index and other_signal.name == signal.name:
+                        owner = profiles[other.drive]
+                        raise ProfileError(profile.source, key_name,
+                                           f"{message.name}.{signal.name} at COB-ID {can_id:#x} already carries the "
+                                           f"{other.role} of {owner.name} ({owner.source}): one drive per signal of "
+                                           "a frame; is node_id or id_offset right?")
                 minimum = -math.inf if signal.minimum is None else float(signal.minimum)
                 maximum = math.inf if signal.maximum is None else float(signal.maximum)
                 entry[1].append(Target(index, role, minimum, maximum))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import stat
 import sys
 from collections.abc import Iterable
 from pathlib import Path
@@ -30,9 +31,11 @@ from .core.profile import (
 )
 from .errors import ProfileError
 from .units import UnitError, parse_quantity, with_article
-from .yamlfile import load_yaml
+from .yamlfile import file_kind, load_yaml
 
 PROFILE_SUFFIXES = (".yaml", ".yml")
+MAX_DBC_BYTES = 16 << 20
+"""A whole vehicle's DBC is a few MiB; cantools reads it whole."""
 
 
 class _Section:
@@ -170,8 +173,14 @@ def _signal(s: _Section, name: str, required: bool = True) -> SignalRef | None:
 def _frames(s: _Section, node_id: int, profile_path: Path) -> FrameLayout:
     dbc = s.text("dbc")
     dbc_path = (profile_path.parent / dbc).resolve()
-    if not dbc_path.is_file():
-        raise s.error("dbc", f"expected a DBC file (relative to the profile), {dbc_path} does not exist")
+    try:
+        dbc_stat = dbc_path.stat()
+    except OSError as err:
+        raise s.error("dbc", f"expected a DBC file (relative to the profile); {dbc_path}: {err.strerror}") from None
+    if not stat.S_ISREG(dbc_stat.st_mode):  # cantools would wait on a FIFO for ever
+        raise s.error("dbc", f"{dbc_path} is not a regular file but {file_kind(dbc_stat.st_mode)}")
+    if dbc_stat.st_size > MAX_DBC_BYTES:
+        raise s.error("dbc", f"{dbc_path} is larger than {MAX_DBC_BYTES >> 20} MiB: no DBC of one machine")
     offset = s.raw("id_offset", "node_id")
     if offset == "node_id":
         offset = node_id

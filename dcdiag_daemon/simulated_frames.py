@@ -19,7 +19,7 @@ from .core.faults import Fault
 from .core.profile import DriveProfile
 from .core.simulator import DriveSimulator
 from .core.trajectory import preset
-from .errors import ProfileError
+from .errors import ConfigurationError, ProfileError
 
 FRAME_SPACING = 20e-6  # s between a step's frames, as they would queue on a 1 Mbit/s bus
 
@@ -37,8 +37,15 @@ class FrameEncoder:
         for role, ref in layout.roles().items():
             by_message.setdefault(ref.message, {})[ref.signal] = role
         for name, signals in by_message.items():
-            message = db.get_message_by_name(name)
+            try:
+                message = db.get_message_by_name(name)
+            except KeyError:
+                raise ProfileError(profile.source, "frames", f"no message {name!r} in {layout.dbc}") from None
             self.messages.append((message.frame_id + layout.id_offset, message, signals, message.is_extended_frame))
+        try:  # what cantools refuses to encode (a signal it cannot scale, an enum-only one) is refused now
+            self.encode(dict.fromkeys(ROLES, 0.0))
+        except Exception as err:  # cantools raises several kinds
+            raise ProfileError(profile.source, "frames", f"cannot encode its frames by {layout.dbc}: {err}") from None
 
     def encode_run(self, telemetry) -> list[list[tuple[int, bytes, bool]]]:
         """The frames of every step of a single run's ``Telemetry`` (``DriveSimulator.run``)."""
@@ -81,7 +88,8 @@ def common_step(drives: Sequence[SimulatedDrive]) -> float:
     steps = {d.profile.step for d in drives}
     if len(steps) != 1:
         names = ", ".join(f"{d.profile.name} {d.profile.step * 1e3:g} ms" for d in drives)
-        raise ValueError(f"simulated drives share one SYNC and so one step; got {names}")
+        raise ConfigurationError(f"simulated drives share one SYNC and so one step; got {names}: "
+                                 "simulate them apart")
     return steps.pop()
 
 

@@ -53,7 +53,7 @@ def read_bounded(path: Path, max_bytes: int = MAX_BYTES) -> bytes:
     try:
         mode = os.fstat(fd).st_mode
         if not stat.S_ISREG(mode):
-            raise ProfileError(source, "", f"cannot read: not a regular file but {_file_kind(mode)}")
+            raise ProfileError(source, "", f"cannot read: not a regular file but {file_kind(mode)}")
         chunks, size = [], 0
         while size <= max_bytes:
             chunk = os.read(fd, max_bytes + 1 - size)
@@ -70,7 +70,8 @@ def read_bounded(path: Path, max_bytes: int = MAX_BYTES) -> bytes:
     return b"".join(chunks)
 
 
-def _file_kind(mode: int) -> str:
+def file_kind(mode: int) -> str:
+    """"a FIFO", "a folder", ... of a ``st_mode`` that is not a regular file's."""
     for test, kind in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
                        (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device")):
         if test(mode):

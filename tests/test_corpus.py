@@ -12,6 +12,7 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -138,3 +139,86 @@ def test_an_implausible_but_workable_number_is_a_note_not_an_error(old, new, not
     path.write_text(edited(old, new), encoding="utf-8")
     assert cli.main(["check", str(path)]) == 0
     assert f"  note: {note}" in capsys.readouterr().out
+
+
+# -- DBC files and frame layouts: `check` says what the daemon, replay and simulate would ------------------
+
+DBC = (DRIVES / "dcdiag.dbc").read_text(encoding="utf-8")
+Y_AXIS = (DRIVES / "y-axis.yaml").read_text(encoding="utf-8")
+
+
+def dbc_edited(old: str, new: str) -> str:
+    assert old in DBC, old
+    return DBC.replace(old, new, 1)
+
+
+LAYOUT_CASES = {
+    # name: (x-axis profile, its DBC (text, bytes, or None: a FIFO), a second profile or None, the words)
+    "signal misspelt": (edited("TPDO1.VelocityActual", "TPDO1.VelocityActuel"), DBC, None,
+                        ["frames.speed:", "no signal 'VelocityActuel' in message TPDO1"]),
+    "message missing": (edited("TPDO2.CurrentActual", "TPDO9.CurrentActual"), DBC, None,
+                        ["frames.current:", "no message 'TPDO9'"]),
+    "signal beyond its frame": (X_AXIS, dbc_edited(" SG_ CurrentActual : 0|16@1-", " SG_ CurrentActual : 56|16@1-"),
+                                None, ["frames.dbc:", "cannot load", "CurrentActual does not fit in message TPDO2"]),
+    "garbage": (X_AXIS, "this is not a DBC file at all\n", None,
+                ["frames.dbc:", "cannot load", "Invalid syntax at line 1"]),
+    "not UTF-8": (X_AXIS, DBC.encode().replace(b"BU_: Drive Dcdiag", b"BU_: Dr\xffive Dcdiag"), None,
+                  ["frames.dbc:", "cannot load", "Invalid syntax at line 12"]),
+    "empty": (X_AXIS, "", None, ["frames.dbc:", "cannot load"]),
+    "a FIFO": (X_AXIS, None, None, ["frames.dbc:", "is not a regular file but a FIFO"]),
+    "id_offset beyond 11 bits": (edited("  dbc: dcdiag.dbc\n", "  dbc: dcdiag.dbc\n  id_offset: 0x600\n"), DBC, None,
+                                 ["frames.current:", "COB-ID 0x880 (TPDO2's 0x280 + id_offset 0x600) is beyond 11 "
+                                  "bits (at most 0x7ff)"]),
+    "two drives on one signal": (X_AXIS, DBC, Y_AXIS.replace("  dbc: dcdiag.dbc\n", "  dbc: dcdiag.dbc\n  id_offset: 1\n"),
+                                 ["y-axis.yaml: frames.current:", "TPDO2.CurrentActual at COB-ID 0x281 already carries "
+                                  "the current of x-axis"]),
+}
+
+
+def layout_case(tmp_path: Path, name: str) -> tuple[list[Path], list[str]]:
+    profile, dbc, second, words = LAYOUT_CASES[name]
+    dbc_path = tmp_path / "dcdiag.dbc"
+    if dbc is None:
+        os.mkfifo(dbc_path)
+    elif isinstance(dbc, bytes):
+        dbc_path.write_bytes(dbc)
+    else:
+        dbc_path.write_text(dbc, encoding="utf-8")
+    paths = [tmp_path / "x-axis.yaml"]
+    paths[0].write_text(profile, encoding="utf-8")
+    if second is not None:
+        paths.append(tmp_path / "y-axis.yaml")
+        paths[1].write_text(second, encoding="utf-8")
+    return paths, words
+
+
+@pytest.mark.parametrize("name", LAYOUT_CASES)
+def test_check_refuses_what_the_daemon_would_refuse(name, tmp_path, capsys):
+    paths, words = layout_case(tmp_path, name)
+    assert cli.main(["check", *map(str, paths)]) == EX_CONFIG
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1, err
+    for word in words:
+        assert word in err
+
+
+@pytest.mark.parametrize("name", ["signal misspelt", "message missing", "garbage", "id_offset beyond 11 bits",
+                                  "two drives on one signal"])
+@pytest.mark.parametrize("command", ["daemon", "replay", "simulate"])
+def test_daemon_replay_and_simulate_refuse_it_alike(name, command, tmp_path, capsys):
+    paths, words = layout_case(tmp_path, name)
+    log = tmp_path / "in.log"
+    log.write_text("(1700000000.000000) vcan0 080#\n")
+    argv = {"daemon": ["--interface", "virtual", "--bus", "corpus", "--state-dir", str(tmp_path), "--profiles"],
+            "replay": ["replay", str(log), "--profiles"],
+            "simulate": ["simulate", "--duration", "0.1", "--output", str(tmp_path / "out.log"), "--"]}[command]
+    assert cli.main([*argv, *map(str, paths)]) == EX_CONFIG
+    err = capsys.readouterr().err
+    assert all(word in err for word in words), err
+    assert not (tmp_path / "out.log").exists()  # simulate wrote no frame
+
+
+def test_check_names_the_cob_ids_it_will_read(capsys):
+    assert cli.main(["check", str(DRIVES / "y-axis.yaml")]) == 0
+    # CiA 301 predefined connection set: TPDO1 0x180 + node, TPDO2 0x280 + node; y-axis is node 2
+    assert "  COB-IDs TPDO1 0x182, TPDO2 0x282, SYNC 0x080\n" in capsys.readouterr().out

@@ -100,7 +100,7 @@ def test_frames_section(tmp_path):
     assert str(p.frames.speed) == "TPDO1.VelocityActual"
     with pytest.raises(ProfileError, match="frames.speed: expected MESSAGE.SIGNAL"):
         load_profile(write(tmp_path, GOOD + textwrap.dedent(frames).replace("TPDO1.VelocityActual", "Velocity")))
-    with pytest.raises(ProfileError, match="frames.dbc: .*does not exist"):
+    with pytest.raises(ProfileError, match="frames.dbc: .*No such file or directory"):
         load_profile(write(tmp_path, GOOD + textwrap.dedent(frames).replace("layout.dbc", "nope.dbc")))
 
 

@@ -24,6 +24,7 @@ from ..candump import read_candump
 from ..codec import DEFAULT_NODE_ID
 from ..core.decision import Transition
 from . import LOG_CHANNEL, check_log_suffix
+from .check import validate_for_the_bus
 from ..errors import DcdiagError, UsageError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK
 from ..pipeline import Pipeline
@@ -156,6 +157,7 @@ def _json_number(value: float):
 
 def _do_replay(args: argparse.Namespace) -> int:
     profiles = load_profiles(args.profiles)
+    validate_for_the_bus(profiles)  # the pipeline is built at the first frame: its errors come now
     if not Path(args.file).is_file():
         raise UsageError(f"{args.file}: no such file")
     check_log_suffix(args.file, "log")

@@ -17,7 +17,8 @@ from . import LOG_CHANNEL, check_log_suffix
 from ..errors import UsageError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK
 from ..profiles import load_profiles
-from ..simulated_frames import SimulatedDrive, frames
+from ..simulated_frames import SimulatedDrive, common_step, frames
+from .check import validate_for_the_bus
 
 
 
@@ -61,8 +62,10 @@ def parse_faults(specs: list[str], names: list[str]) -> dict[str, list]:
 
 def _do_simulate(args: argparse.Namespace) -> int:
     profiles = load_profiles(args.profiles)
+    validate_for_the_bus(profiles)
     faults = parse_faults(args.fault, [p.name for p in profiles])
     drives = [SimulatedDrive(p, tuple(faults[p.name]), args.trajectory) for p in profiles]
+    common_step(drives)
     if args.output:
         check_log_suffix(args.output, "--output")
     if not args.duration > 0:
