@@ -8,12 +8,13 @@ argparse's too, as one line and EX_USAGE (64), not its usage text and 2.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from . import __version__, compiled
 from .commands import calibrate, check, faults, figure1, monitor, replay, run, simulate
 from .errors import DcdiagError, UsageError
-from .exitcodes import exit_status
+from .exitcodes import EXIT_OK, exit_status
 from .reporting import one_line, under_journal
 
 
@@ -51,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
         priority = "<3>" if under_journal() else ""  # journald reads it as LOG_ERR
         print(f"{priority}error: {one_line(str(err))}", file=sys.stderr)
         return exit_status(err)
+    except BrokenPipeError:  # `check drives | head -3`, `monitor | head -1`: the reader has what it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return EXIT_OK
 
 
 if __name__ == "__main__":

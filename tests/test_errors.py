@@ -117,3 +117,12 @@ def test_a_damaged_candump_log_is_a_data_error_exit_65(tmp_path):
 def test_no_daemon_for_monitor_is_a_runtime_failure_exit_1(tmp_path):
     out = run("monitor", "--socket", str(tmp_path / "none.sock"))
     assert out.returncode == 1 and out.stderr.startswith("error: ") and out.stderr.count("\n") == 1
+
+
+def test_a_reader_that_has_what_it_wanted_is_no_error():
+    # `check drives | head -1`: the pipe's read end is closed long before the child (still importing) writes
+    process = subprocess.Popen([sys.executable, "-m", "dcdiag_daemon", "check", str(DRIVES)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process.stdout.close()
+    err = process.stderr.read()
+    assert process.wait(timeout=60) == 0 and err == ""

@@ -8,7 +8,6 @@ own; on anything else (a pipe, a file) one summary line a second.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -116,9 +115,6 @@ def _do_monitor(args: argparse.Namespace) -> int:
             else:
                 print_summaries(snapshots, sys.stdout)
     except KeyboardInterrupt:
-        return EXIT_OK
-    except BrokenPipeError:  # `monitor | head -1`: the reader has what it wanted
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         return EXIT_OK
     print(f"error: the dcdiag-daemon at {path} closed the connection (stopped or restarted)", file=sys.stderr)
     return EXIT_FAILURE
