@@ -21,8 +21,11 @@ from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
-from dcdiag_daemon.codec import SHIPPED_DRIVES
+from dcdiag_daemon.alarms import AlarmSender
+from dcdiag_daemon.codec import DEFAULT_NODE_ID, SHIPPED_DRIVES
 from dcdiag_daemon.core.profile import DriveProfile
+from dcdiag_daemon.engine import Engine
+from dcdiag_daemon.pipeline import Pipeline
 from dcdiag_daemon.profiles import load_profiles
 from dcdiag_daemon.simulated_frames import Frame, FrameSource, SimulatedDrive
 
@@ -46,6 +49,11 @@ def eight_drives(**changes) -> list[DriveProfile]:
         profiles.append(replace(base, name=f"{base.name}-{node}", node_id=node,
                                 frames=replace(base.frames, id_offset=node), **fields))
     return profiles
+
+
+def engine(profiles, start: float = 0.0) -> Engine:
+    """The daemon's event engine on ``profiles``, its alarm frames going nowhere (listen-only)."""
+    return Engine(Pipeline(profiles, start), AlarmSender(None, DEFAULT_NODE_ID), "bench", None, start)
 
 
 def cache_path(name: str) -> Path:

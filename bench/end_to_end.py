@@ -93,7 +93,7 @@ class _Receiver:
 
     @property
     def received(self) -> int:
-        return self.bare_received if self.daemon is None else self.daemon.pipeline.counts.received
+        return self.bare_received if self.daemon is None else self.daemon.engine.pipeline.counts.received
 
     def _run(self) -> None:
         start = time.thread_time()
@@ -230,7 +230,7 @@ def latency(steps: int) -> dict:
                 sent_at[i] = now()
             send(message)
         deadline = time.monotonic() + 5.0
-        while daemon.pipeline.counts.received < len(messages) and time.monotonic() < deadline:
+        while daemon.engine.pipeline.counts.received < len(messages) and time.monotonic() < deadline:
             time.sleep(0.01)
         time.sleep(0.05)
     finally:

@@ -1,7 +1,7 @@
 """Frames/s through decode -> step assembly -> judging -> decision, beside the virtual bus's own rate.
 
-The pipeline is fed in process, as the daemon's receive loop feeds it, with
-no bus.  Beside it, on the same frames, python-can's ``virtual`` bus as the
+The pipeline is fed in process through the daemon's event engine, as the
+daemon's receive loop feeds it, with no bus.  Beside it, on the same frames, python-can's ``virtual`` bus as the
 daemon uses it: one thread builds each frame as a ``can.Message`` and sends
 it, another receives it on a bus with the daemon's filters (python-can
 filters a virtual bus in Python; SocketCAN filters in the kernel).  That is
@@ -33,11 +33,10 @@ TARGET_RATIO = 10.0
 
 
 def pipeline_rate(profiles, frames) -> float:
-    pipeline = Pipeline(profiles, 0.0)
-    on_frame = pipeline.on_frame
+    on_frame = drives.engine(profiles).on_frame
     with Stopwatch() as watch:
         for t, can_id, data, extended in frames:
-            on_frame(can_id, data, t, is_extended=extended)
+            on_frame(t, can_id, data, extended, False, False, t)
     return rate(len(frames), watch.seconds)
 
 

@@ -1,6 +1,7 @@
-"""The daemon loop: receive, judge, alarm, report; survive the bus.
+"""The daemon loop: receive from the bus, hand the engine the frames and the time; survive the bus.
 
-Everything with side effects is handed in (the bus opener, the clock, the
+Judging, alarms and reporting are the event engine's (engine.py), the same
+one a replay drives.  Everything with side effects is handed in (the bus opener, the clock, the
 reporter, the notifier, the history), so the loop runs the same on a
 machine-tool gateway, on a bench and in a test.  The receive path is the
 main thread's own ``bus.recv`` loop, not a python-can ``Notifier`` thread,
@@ -11,29 +12,24 @@ from __future__ import annotations
 
 import errno
 import logging
-import math
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 
 import can
 
 from .alarms import AlarmSender
-from .bus import error_frame_kinds, filters_for, transmitter
-from .core.decision import FaultKind, Transition
-from .core.diagnosis import FaultEvent
+from .bus import filters_for, transmitter
+from .engine import Engine, Observer
 from .errors import BusUnavailable
-from .pipeline import Drive, Pipeline
-from .status import EventLine, StatusTracker, summary_line
+from .pipeline import Pipeline
+from .status import summary_line
 
 log = logging.getLogger(__name__)
 
 POLL = 0.02  # s: the longest the loop blocks in recv, so periodic work and signals stay prompt
-PERIODIC = 0.01  # s between silence checks and alarm flushes
 SAMPLE = 0.25  # s between status samples (sparklines, rates)
-UNHEALTHY_AFTER = 100  # consecutive frames that raised: the receive path is broken
-BUS_DRIVE_ID = 0  # the DriveId of an alarm about the bus itself
 
 
 def _no_bus(can_id: int, data: bytes) -> None:
@@ -53,10 +49,8 @@ class DaemonOptions:
 
 @dataclass
 class Hooks:
-    """Optional collaborators; each defaults to doing nothing."""
+    """Optional collaborators of the loop; each defaults to doing nothing."""
 
-    on_line: Callable = lambda line: None  # an EventLine to print
-    on_fault: Callable = lambda drive, event, now: None  # history
     on_snapshot: Callable = lambda snapshot: None  # live view, monitor socket, sd_notify STATUS
     on_ready: Callable = lambda: None
     on_tick: Callable = lambda now, healthy: None  # watchdog
@@ -66,29 +60,29 @@ class Hooks:
 class Daemon:
     def __init__(self, open_bus: Callable[[list], can.BusABC], pipeline: Pipeline, bus_name: str,
                  bitrate: int | None, options: DaemonOptions, hooks: Hooks | None = None,
-                 clock: Callable[[], float] = time.time, link_up: Callable[[], bool | None] = lambda: None):
-        """``link_up()`` tells whether the interface is up where the OS can say (SocketCAN), else None."""
+                 clock: Callable[[], float] = time.time, link_up: Callable[[], bool | None] = lambda: None,
+                 observers: Iterable[Observer] = ()):
+        """``link_up()`` tells whether the interface is up where the OS can say (SocketCAN), else None.
+
+        ``observers`` hear every line and fault event (the terminal, the history).
+        """
         self.open_bus = open_bus
         self.link_up = link_up
-        self.pipeline = pipeline
         self.options = options
         self.hooks = hooks or Hooks()
         self.clock = clock
         now = clock()
-        self.status = StatusTracker(pipeline, bus_name, bitrate, now)
-        self.sender = AlarmSender(None, options.node_id, max_rate=options.max_alarm_rate,
-                                  repeat_interval=options.alarm_repeat, clock=clock)
+        sender = AlarmSender(None, options.node_id, max_rate=options.max_alarm_rate,
+                             repeat_interval=options.alarm_repeat, clock=clock)
+        self.engine = Engine(pipeline, sender, bus_name, bitrate, now, observers)
         self.bus: can.BusABC | None = None
         self.stop_requested = threading.Event()
         self.reload_requested = threading.Event()
-        self._failures_in_a_row = 0
-        self._logged: set[tuple[str, type]] = set()
         self._retry = 0
         self._next_open = now
         self._ready = False
-        self._bus_time = now
-        self._bus_off = False
-        self._next_periodic = self._next_sample = now
+        self._heard_until = now
+        self._next_sample = now
         self._next_summary = now + options.summary_interval
 
     # -- the loop ----------------------------------------------------------
@@ -115,103 +109,62 @@ class Daemon:
             self._bus_error(err)
             return
         if msg is None:
-            self._bus_time = self.clock()  # the queue is drained: the bus is quiet up to now
+            self._heard_until = self.clock()  # the queue is drained: the bus is quiet up to now
             return
         # Silence is judged on the frames' own clock: a backlog in our queue must
         # not look like a drive that stopped talking.
-        self._bus_time = msg.timestamp
-        if self.status.bus_state != "up":
-            self._bus_up(self.clock())
-        try:
-            self._handle(msg)
-            self._failures_in_a_row = 0
-        except Exception as err:  # noqa: BLE001 - the receive path must never die quietly
-            self._failures_in_a_row += 1
-            self._caught("handling a frame", err, f"frame {msg!r}")
-
-    def _handle(self, msg: can.Message) -> None:
-        if msg.is_error_frame:
-            self.pipeline.on_error_frame()
-            kinds = error_frame_kinds(msg.arbitration_id)
-            for kind in kinds:
-                self.status.error_frames[kind] = self.status.error_frames.get(kind, 0) + 1
-            if "bus_off" in kinds and not self._bus_off:
-                self._bus_fault(Transition.RAISE, "bus-off: the controller has left the bus")
-            elif "restarted" in kinds and self._bus_off:
-                self._bus_fault(Transition.CLEAR, "the controller restarted after bus-off")
-            return
-        if self._bus_off:
-            self._bus_fault(Transition.CLEAR, "frames flow again")
-        events = self.pipeline.on_frame(msg.arbitration_id, msg.data, msg.timestamp,
-                                        is_extended=msg.is_extended_id, is_remote=msg.is_remote_frame)
-        if events:
-            self._emit(events, self.clock())
-
-    def _bus_fault(self, transition: Transition, why: str) -> None:
-        """Fault 5 of the bus itself, with DriveId 0: raised on bus-off, cleared when it is back."""
+        self._heard_until = msg.timestamp
         now = self.clock()
-        self._bus_off = transition is Transition.RAISE
-        self.sender.submit(BUS_DRIVE_ID, FaultEvent(now, FaultKind.BUS, transition, math.nan), now)
-        priority, verb = (3, "RAISE") if self._bus_off else (5, "CLEAR")
-        self._line(now, priority, f"{verb} bus {self.status.bus} {FaultKind.BUS.label}: {why}")
-
-    def _emit(self, events: list[tuple[Drive, FaultEvent]], now: float) -> None:
-        for drive, event in events:
-            try:
-                self.sender.submit(drive.profile.node_id, event, now)
-                self.hooks.on_line(self.status.fault_event(drive, event, now))
-                self.hooks.on_fault(drive, event, now)
-            except Exception as err:  # noqa: BLE001
-                self._caught("reporting a fault", err, f"{drive.profile.name} {event}")
+        if self.engine.status.bus_state != "up":
+            self._bus_up(now)
+        self.engine.on_frame(msg.timestamp, msg.arbitration_id, msg.data, msg.is_extended_id,
+                             msg.is_remote_frame, msg.is_error_frame, now)
 
     def _periodic(self, now: float) -> None:
-        if now < self._next_periodic:
+        engine = self.engine
+        up = self.engine.status.bus_state == "up"
+        if not engine.tick(now, self._heard_until if up else None):
             return
-        self._next_periodic = now + PERIODIC
         try:
             if self.reload_requested.is_set():
                 self.reload_requested.clear()
                 self._reload(now)
-            if self.status.bus_state == "up":  # a dead bus silences every drive: that is one bus event
-                events = self.pipeline.check_silence(self._bus_time)
-                if events:
-                    self._emit(events, now)
-            self.sender.flush(now)
             if now >= self._next_sample:
                 self._next_sample = now + SAMPLE
-                if self.status.bus_state == "down" and self.link_up():
+                if self.engine.status.bus_state == "down" and self.link_up():
                     self._bus_up(now)  # up again, though no drive has spoken yet
-                self.status.sample(now)
-                self.hooks.on_snapshot(self.snapshot(now))
+                engine.sample(now)
+                self.hooks.on_snapshot(engine.snapshot(now))
             if now >= self._next_summary:
                 self._next_summary = now + self.options.summary_interval
-                self.hooks.on_line(EventLine(now, 6, summary_line(self.snapshot(now))))
+                engine.line(now, 6, summary_line(engine.snapshot(now)), keep=False)
         except Exception as err:  # noqa: BLE001
-            self._caught("periodic work", err, "")
-        self.hooks.on_tick(now, self.healthy)
+            engine.caught("periodic work", err, "", now)
+        self.hooks.on_tick(now, engine.healthy)
 
     @property
     def healthy(self) -> bool:
-        return self._failures_in_a_row < UNHEALTHY_AFTER
+        return self.engine.healthy
 
     def snapshot(self, now: float):
-        return self.status.snapshot(now, asdict(self.sender.counts))
+        return self.engine.snapshot(now)
 
     # -- the bus -----------------------------------------------------------
 
     def _open(self, now: float) -> None:
         try:
-            self.bus = self.open_bus(self.pipeline.decoder.filter_ids())
+            self.bus = self.open_bus(self.engine.pipeline.decoder.filter_ids())
         except (can.CanError, OSError) as err:
             delay = self.options.backoff[min(self._retry, len(self.options.backoff) - 1)]
-            if self._retry == 0 or self.status.bus_state != "gone":
-                self._line(now, 3, f"BUS {self.status.bus}: cannot open ({err}); retrying every {delay:g} s or sooner")
-            self.status.bus_state = "gone"
+            if self._retry == 0 or self.engine.status.bus_state != "gone":
+                self.engine.line(now, 3, f"BUS {self.engine.status.bus}: cannot open ({err}); "
+                                 f"retrying every {delay:g} s or sooner")
+            self.engine.status.bus_state = "gone"
             self._retry += 1
             self._next_open = now + delay
             return
         self._retry = 0
-        self.sender.transmit = None if self.options.listen_only else transmitter(self.bus)
+        self.engine.alarms.transmit = None if self.options.listen_only else transmitter(self.bus)
         self._bus_up(now)
         if not self._ready:
             self._ready = True
@@ -221,31 +174,29 @@ class Daemon:
         now = self.clock()
         if err.error_code == errno.ENETDOWN:
             # the socket stays bound and works again once the link is up
-            if self.status.bus_state != "down":
-                self.status.bus_state = "down"
-                self.pipeline.interrupt()
-                self._line(now, 3, f"BUS {self.status.bus} down: {err}")
+            if self.engine.status.bus_state != "down":
+                self.engine.status.bus_state = "down"
+                self.engine.interrupt()
+                self.engine.line(now, 3, f"BUS {self.engine.status.bus} down: {err}")
             self.stop_requested.wait(POLL)
             return
-        self._line(now, 3, f"BUS {self.status.bus} lost: {err}; re-opening")
-        self.status.bus_state = "gone"
-        self.pipeline.interrupt()
+        self.engine.line(now, 3, f"BUS {self.engine.status.bus} lost: {err}; re-opening")
+        self.engine.status.bus_state = "gone"
+        self.engine.interrupt()
         self._close()
         self._next_open = now + self.options.backoff[0]
 
     def _bus_up(self, now: float) -> None:
-        was = self.status.bus_state
-        self.status.bus_state = "up"
-        for drive in self.pipeline.drives:
-            drive.diagnosis.last_seen = max(drive.diagnosis.last_seen, now)
+        was = self.engine.status.bus_state
+        self.engine.bus_up(now)
         if was in ("down", "gone"):
-            self._line(now, 5, f"BUS {self.status.bus} up")
+            self.engine.line(now, 5, f"BUS {self.engine.status.bus} up")
         elif was == "opening":
-            self._line(now, 6, f"BUS {self.status.bus} open; judging {len(self.pipeline.drives)} drives")
+            self.engine.line(now, 6, f"BUS {self.engine.status.bus} open; judging {len(self.engine.pipeline.drives)} drives")
 
     def _close(self) -> None:
         if self.bus is not None:
-            self.sender.transmit = None if self.options.listen_only else _no_bus
+            self.engine.alarms.transmit = None if self.options.listen_only else _no_bus
             try:
                 self.bus.shutdown()
             except Exception as err:  # noqa: BLE001
@@ -260,23 +211,9 @@ class Daemon:
         try:
             pipeline = self.hooks.reload(now)
         except Exception as err:  # noqa: BLE001 - a failed reload keeps the old profiles running
-            self._line(now, 3, f"RELOAD failed, old profiles kept: {err}")
+            self.engine.line(now, 3, f"RELOAD failed, old profiles kept: {err}")
             return
-        self.pipeline = pipeline
-        self.status.replace_pipeline(pipeline)
+        self.engine.replace_pipeline(pipeline)
         if self.bus is not None:
             self.bus.set_filters(filters_for(pipeline.decoder.filter_ids()))
-        self._line(now, 5, f"RELOAD done: judging {len(pipeline.drives)} drives")
-
-    # -- reporting ---------------------------------------------------------
-
-    def _line(self, now: float, priority: int, text: str) -> None:
-        self.hooks.on_line(self.status.add_event(now, priority, text))
-
-    def _caught(self, where: str, err: Exception, context: str) -> None:
-        self.status.errors += 1
-        key = (where, type(err))
-        if key not in self._logged:
-            self._logged.add(key)
-            log.error("error %s (%s); counted, and logged once: %s", where, context, err, exc_info=err)
-            self._line(self.clock(), 3, f"ERROR {where}: {type(err).__name__}: {err} (counted; logged once)")
+        self.engine.line(now, 5, f"RELOAD done: judging {len(pipeline.drives)} drives")

@@ -117,6 +117,11 @@ class Pipeline:
                 events.append((drive, event))
         return events
 
+    def resume(self, now: float) -> None:
+        """The bus is up at ``now``: no drive is silent for the time it was not."""
+        for drive in self.drives:
+            drive.diagnosis.resume(now)
+
     def interrupt(self) -> None:
         """The bus was down: no step may be assembled or judged across the gap."""
         for drive in self.drives:

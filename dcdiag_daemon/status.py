@@ -9,12 +9,14 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 from .core.decision import FaultKind, Transition
 from .core.diagnosis import FaultEvent
 from .core.model import det_state_matrix
-from .pipeline import Drive, Pipeline
+from .core.profile import DriveProfile
+from .drivestate import DriveView
 
 BITS_PER_FRAME = 118  # an 8-byte 11-bit frame with typical stuffing (can.md)
 SPARK_POINTS = 60
@@ -95,98 +97,79 @@ class _DriveHistory:
 
 
 class StatusTracker:
-    """Keeps what a snapshot needs beyond the pipeline: rates, sparklines, recent events."""
+    """Keeps what a snapshot needs beyond the drives' own state: rates, sparklines, recent events."""
 
-    def __init__(self, pipeline: Pipeline, bus: str, bitrate: int | None, now: float):
-        self.pipeline = pipeline
+    def __init__(self, drives: int, bus: str, bitrate: int | None, now: float):
         self.bus = bus
         self.bitrate = bitrate
         self.bus_state = "opening"
         self.events: deque[EventLine] = deque(maxlen=EVENT_LINES)
         self.errors = 0
         self.error_frames: dict[str, int] = {}
-        self._history = [_DriveHistory() for _ in pipeline.drives]
+        self._history = [_DriveHistory() for _ in range(drives)]
         self._rate_time = now
         self._frames_before = 0
         self.frames_per_s = 0.0
 
-    def replace_pipeline(self, pipeline: Pipeline) -> None:
-        self.pipeline = pipeline
-        self._history = [_DriveHistory() for _ in pipeline.drives]
+    def replace_drives(self, drives: int) -> None:
+        self._history = [_DriveHistory() for _ in range(drives)]
 
     def add_event(self, now: float, priority: int, text: str) -> EventLine:
         line = EventLine(now, priority, text)
         self.events.append(line)
         return line
 
-    def fault_event(self, drive: Drive, event: FaultEvent, now: float) -> EventLine:
-        index = self.pipeline.drives.index(drive)
-        history = self._history[index]
+    def fault_event(self, drive: DriveView, event: FaultEvent, now: float) -> EventLine:
+        history = self._history[drive.index]
         history.last_fault = event.kind.label if event.transition is Transition.RAISE else f"{event.kind.label} cleared"
         history.last_fault_time = now
-        return self.add_event(now, *describe_event(drive, event))
+        return self.add_event(now, *describe_event(drive.profile, event))
 
-    def sample(self, now: float) -> None:
+    def sample(self, now: float, received: int, drives: Sequence[DriveView]) -> None:
         """Called a few times a second: sparkline points and rates."""
         elapsed = now - self._rate_time
         if elapsed >= 1.0:
-            received = self.pipeline.counts.received
             self.frames_per_s = (received - self._frames_before) / elapsed
             self._frames_before = received
-            for drive, history in zip(self.pipeline.drives, self._history):
-                judged = drive.diagnosis.steps_judged
-                history.rate = (judged - history.judged_before) / elapsed
-                history.judged_before = judged
+            for drive, history in zip(drives, self._history):
+                history.rate = (drive.steps_judged - history.judged_before) / elapsed
+                history.judged_before = drive.steps_judged
             self._rate_time = now
-        for drive, history in zip(self.pipeline.drives, self._history):
-            history.spark.append(drive.diagnosis.last_judgements[0].value)
+        for drive, history in zip(drives, self._history):
+            history.spark.append(drive.judgement.value)
 
-    def snapshot(self, now: float, alarms: dict[str, int]) -> Snapshot:
+    def snapshot(self, now: float, frames: dict[str, int], drives: Sequence[DriveView],
+                 alarms: dict[str, int]) -> Snapshot:
         load = math.nan if not self.bitrate else 100.0 * self.frames_per_s * BITS_PER_FRAME / self.bitrate
-        drives = tuple(_drive_status(d, h) for d, h in zip(self.pipeline.drives, self._history))
         return Snapshot(
             time=now, bus=self.bus, bus_state=self.bus_state, load_percent=load,
-            frames_per_s=self.frames_per_s, frames=asdict(self.pipeline.counts),
+            frames_per_s=self.frames_per_s, frames=frames,
             error_frames=dict(self.error_frames), alarms=alarms, errors=self.errors,
-            drives=drives, events=tuple(self.events),
+            drives=tuple(_drive_status(d, h) for d, h in zip(drives, self._history)), events=tuple(self.events),
         )
 
 
-def _drive_status(drive: Drive, history: _DriveHistory) -> DriveStatus:
-    d, p = drive.diagnosis, drive.profile
-    s = d.last_sample
+def _drive_status(drive: DriveView, history: _DriveHistory) -> DriveStatus:
+    p, s, judgement = drive.profile, drive.last_sample, drive.judgement
     nan = math.nan
-    judgement = d.last_judgements[0]
-    active = tuple(k.label for k in d.active)
-    if d.silent:
-        state = "no data"
-    elif s is None:
-        state = "waiting"
-    elif active:
-        state = "fault"
-    elif judgement.passed is None:
-        state = "at rest" if judgement.reason == "standstill" else judgement.reason
-    else:
-        state = "ok"
     det_a = nan
     if s is not None and judgement.passed is not None and math.isfinite(judgement.value):
         det_a = det_state_matrix(p.motor, p.step, s.speed, s.planned_speed)
     return DriveStatus(
-        name=p.name, node_id=p.node_id, state=state,
+        name=p.name, node_id=p.node_id, state=drive.state,
         current=s.current if s else nan, speed=s.speed if s else nan, position=s.position if s else nan,
         planned_speed=s.planned_speed if s else nan, voltage=s.voltage if s else nan,
-        det_a=det_a, value=judgement.value, window_min=d.debouncers[0].window_minimum, gamma=p.gamma,
-        steps_judged=d.steps_judged, steps_per_s=history.rate, active=active,
-        not_evaluated=dict(d.not_evaluated), malformed=dict(drive.malformed),
+        det_a=det_a, value=judgement.value, window_min=drive.window_minimum, gamma=p.gamma,
+        steps_judged=drive.steps_judged, steps_per_s=history.rate, active=tuple(k.label for k in drive.active),
+        not_evaluated=dict(drive.not_evaluated), malformed=dict(drive.malformed),
         spark=tuple(history.spark), last_fault=history.last_fault, last_fault_time=history.last_fault_time,
-        minimum=d.minimum if d.steps_judged else nan,
-        detectors={det.kind.label: j.value for det, j in zip(d.detectors, d.last_judgements)},
+        minimum=drive.minimum if drive.steps_judged else nan,
+        detectors=dict(drive.statistics),
     )
 
 
-def describe_event(drive: Drive, event: FaultEvent) -> tuple[int, str]:
-    """(syslog priority, text) of a raise or clear."""
-    p = drive.profile
+def describe_event(p: DriveProfile, event: FaultEvent) -> tuple[int, str]:
+    """(syslog priority, text) of a raise or clear of the drive of profile ``p``."""
     who = f"{p.name} (node {p.node_id})"
     kind = event.kind
     if event.transition is Transition.CLEAR:

@@ -6,7 +6,8 @@ import threading
 import can
 import cantools
 
-from dcdiag_daemon.daemon import Daemon, DaemonOptions, Hooks
+from dcdiag_daemon.daemon import Daemon, DaemonOptions
+from dcdiag_daemon.engine import Callbacks
 from dcdiag_daemon.pipeline import Pipeline
 from dcdiag_daemon.profiles import load_profiles
 
@@ -90,7 +91,7 @@ def make_daemon(scripts, listen_only=False, send_error=None, profiles=("x-axis.y
     pipeline = Pipeline(load_profiles([DRIVES / p for p in profiles]), clock())
     daemon = Daemon(open_bus, pipeline, "test", None,
                     DaemonOptions(node_id=0x7E, listen_only=listen_only, backoff=(0.0,)),
-                    Hooks(on_line=lambda line: lines.append(line.text)), clock=clock)
+                    clock=clock, observers=[Callbacks(on_line=lambda line: lines.append(line.text))])
     ref[0] = daemon
     return daemon, lines, buses, clock
 
@@ -126,9 +127,9 @@ def test_exception_in_the_pipeline_is_counted_logged_once_and_the_next_frame_pro
                 raise RuntimeError("injected")
             return self.real.on_frame(*args, **kw)
 
-    monkeypatch.setattr(daemon, "pipeline", FlakyPipeline(daemon.pipeline))
+    monkeypatch.setattr(daemon.engine, "pipeline", FlakyPipeline(daemon.engine.pipeline))
     daemon.run()
-    assert daemon.status.errors == 3
+    assert daemon.engine.status.errors == 3
     assert sum("injected" in r.getMessage() for r in caplog.records) == 1
     assert sum("ERROR handling a frame" in line for line in lines) == 1
     assert len(buses[0].sent) == 1  # the stall was still caught
@@ -162,14 +163,14 @@ def test_full_transmit_queue_drops_the_alarm_and_keeps_receiving():
     full = can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
     daemon, lines, buses, clock = make_daemon([steps(1000.0, 60, 0.0, 100.0)], send_error=full)
     daemon.run()
-    assert daemon.sender.counts.dropped_queue_full == 1
-    assert daemon.pipeline.drives[0].diagnosis.steps_judged == 60
+    assert daemon.engine.alarms.counts.dropped_queue_full == 1
+    assert daemon.engine.drives()[0].steps_judged == 60
 
 
 def test_listen_only_sends_no_frame():
     daemon, lines, buses, clock = make_daemon([steps(1000.0, 60, 0.0, 100.0)], listen_only=True)
     daemon.run()
-    assert buses[0].sent == [] and daemon.sender.counts.suppressed_listen_only == 1
+    assert buses[0].sent == [] and daemon.engine.alarms.counts.suppressed_listen_only == 1
     assert any("RAISE" in line for line in lines)
 
 
@@ -177,8 +178,8 @@ def test_error_frames_are_counted_by_class():
     bus_off = can.Message(timestamp=1000.0, arbitration_id=0x040, is_error_frame=True, data=bytes(8))
     daemon, lines, buses, clock = make_daemon([[bus_off, bus_off]])
     daemon.run()
-    assert daemon.status.error_frames == {"bus_off": 2}
-    assert daemon.pipeline.counts.error_frames == 2
+    assert daemon.engine.status.error_frames == {"bus_off": 2}
+    assert daemon.engine.pipeline.counts.error_frames == 2
 
 
 def test_stop_request_from_another_thread_ends_the_loop_promptly():
@@ -203,9 +204,9 @@ def test_alarms_due_while_the_bus_is_reopened_count_as_dropped_not_listen_only()
     gone = can.CanOperationError("Failed to receive: No such device", errno.ENODEV)
     daemon, lines, buses, clock = make_daemon([steps(1000.0, 40, 0.0, 100.0) + [gone], []])
     daemon.run()  # the stall was raised; the bus vanished, was re-opened, and is closed at the end
-    daemon.sender.flush(clock.t + daemon.options.alarm_repeat)  # the repeat falls due with no bus
-    assert daemon.sender.counts.suppressed_listen_only == 0
-    assert daemon.sender.counts.dropped_bus_down == 1
+    daemon.engine.alarms.flush(clock.t + daemon.options.alarm_repeat)  # the repeat falls due with no bus
+    assert daemon.engine.alarms.counts.suppressed_listen_only == 0
+    assert daemon.engine.alarms.counts.dropped_bus_down == 1
 
 
 def test_bus_off_raises_the_bus_fault_and_frames_flowing_again_clear_it():

@@ -14,7 +14,8 @@ import pytest
 from dcdiag_daemon.bus import filters_for
 from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.core.faults import parse_fault
-from dcdiag_daemon.daemon import Daemon, DaemonOptions, Hooks
+from dcdiag_daemon.daemon import Daemon, DaemonOptions
+from dcdiag_daemon.engine import Callbacks
 from dcdiag_daemon.pipeline import Pipeline
 from dcdiag_daemon.profiles import load_profiles
 from dcdiag_daemon.simulated_frames import FrameSource, SimulatedDrive
@@ -36,7 +37,7 @@ def judge(profiles, drives, steps, seed=7):
     pipeline = Pipeline(profiles, time.time())
     daemon = Daemon(lambda ids: can.Bus(channel, interface="virtual", can_filters=filters_for(ids)),
                     pipeline, channel, None, DaemonOptions(node_id=0x7E),
-                    Hooks(on_fault=lambda drive, event, now: events.append((drive.profile.name, event))))
+                    observers=[Callbacks(on_fault=lambda drive, event, now: events.append((drive.name, event)))])
     capture = can.Bus(channel, interface="virtual")
     sender = can.Bus(channel, interface="virtual", preserve_timestamps=True)
     thread = threading.Thread(target=daemon.run)
@@ -50,9 +51,9 @@ def judge(profiles, drives, steps, seed=7):
                                     is_extended_id=extended))
         sent = len(frames)
         deadline = time.monotonic() + 120
-        while daemon.pipeline.counts.received < sent and time.monotonic() < deadline:
+        while daemon.engine.pipeline.counts.received < sent and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert daemon.pipeline.counts.received == sent
+        assert daemon.engine.pipeline.counts.received == sent
         time.sleep(0.05)
     finally:
         daemon.stop_requested.set()
@@ -69,11 +70,11 @@ def judge(profiles, drives, steps, seed=7):
 def test_a_healthy_drive_raises_no_alarm_over_100000_steps():
     profiles = load_profiles([DRIVES / "x-axis.yaml"])
     events, alarms, daemon, _ = judge(profiles, [SimulatedDrive(profiles[0])], 100_000)
-    diagnosis = daemon.pipeline.drives[0].diagnosis
+    drive = daemon.engine.drives()[0]
     # the cnc cycle dwells at rest 0.7 s of every 3 s: about 77 % of the steps are judged
-    assert 70_000 < diagnosis.steps_judged < 80_000
+    assert 70_000 < drive.steps_judged < 80_000
     assert events == [] and alarms == []
-    assert daemon.pipeline.counts.malformed == 0 and daemon.status.errors == 0
+    assert daemon.engine.pipeline.counts.malformed == 0 and daemon.engine.status.errors == 0
 
 
 FAULTS = [
@@ -102,7 +103,7 @@ def test_each_visible_fault_raises_its_alarm_within_bounded_steps_and_clears(spe
     assert cleared and cleared[-1].time > raised[0].time
     decoded = [(a["DriveId"], str(a["Fault"])) for a in alarms]
     assert (1, kind.label) in decoded and (1, "cleared") in decoded
-    assert daemon.pipeline.drives[0].diagnosis.active == []
+    assert daemon.engine.drives()[0].active == ()
 
 
 def test_three_axes_judged_together_only_the_faulty_one_alarms():

@@ -1,8 +1,8 @@
-"""``dcdiag-daemon replay FILE --profiles PATH...``: the live pipeline over a recorded log.
+"""``dcdiag-daemon replay FILE --profiles PATH...``: the live daemon's event engine over a recorded log.
 
 The log's timestamps are the clock: steps, silence, alarm repeats and the
 alarm rate bound all run in log time, so a replay says what the daemon
-would have said, and when.
+would have said, and when: the same engine (engine.py) makes both.
 """
 
 from __future__ import annotations
@@ -19,10 +19,12 @@ import can
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL, AlarmSender
-from ..bus import error_frame_kinds
 from ..candump import read_candump
 from ..codec import DEFAULT_NODE_ID
 from ..core.decision import Transition
+from ..core.diagnosis import FaultEvent
+from ..drivestate import DriveView
+from ..engine import Engine, Observer
 from . import LOG_CHANNEL, check_log_suffix
 from .check import validate_for_the_bus
 from ..errors import DcdiagError, UsageError
@@ -32,9 +34,6 @@ from ..profiles import load_profiles
 from ..status import describe_event
 from ..trace import StepTrace
 from ..traceplot import plot_trace
-
-PERIODIC = 0.01  # s of log time between silence checks and alarm flushes, as live
-
 
 def add_subparser(subparsers) -> None:
     parser = subparsers.add_parser(
@@ -58,28 +57,51 @@ def add_subparser(subparsers) -> None:
     parser.set_defaults(run=_do_replay)
 
 
-class Replay:
-    """The pipeline, the alarm sender and the fault log of one replay."""
+class FaultLog(Observer):
+    """Each drive's faults, raised and cleared, in log time: the report's fault list."""
 
-    def __init__(self, profiles, node_id: int, transmit=None):
+    def __init__(self, drives: int):
+        self.faults: list[list[dict]] = [[] for _ in range(drives)]
+        self.first = math.nan
+
+    def on_fault(self, drive: DriveView, event: FaultEvent, now: float) -> None:
+        faults = self.faults[drive.index]
+        if event.transition is Transition.RAISE:
+            faults.append({"kind": event.kind.label, "raised": now, "raised_offset": now - self.first,
+                           "metric": _json_number(event.value), "cleared": None, "cleared_offset": None,
+                           "message": describe_event(drive.profile, event)[1]})
+            return
+        for fault in reversed(faults):
+            if fault["kind"] == event.kind.label and fault["cleared"] is None:
+                fault["cleared"], fault["cleared_offset"] = now, now - self.first
+                break
+
+
+class Replay:
+    """The event engine of one replay, on the log's clock: the daemon's own path, fed from a file."""
+
+    def __init__(self, profiles, node_id: int, transmit=None, max_rate: int = DEFAULT_MAX_RATE,
+                 repeat_interval: float = DEFAULT_REPEAT_INTERVAL, observers=()):
         self.profiles = profiles
-        self.pipeline: Pipeline | None = None
-        self.sender = AlarmSender(transmit, node_id, max_rate=DEFAULT_MAX_RATE,
-                                  repeat_interval=DEFAULT_REPEAT_INTERVAL)
-        self.faults: list[list[dict]] = [[] for _ in profiles]
+        self.engine: Engine | None = None  # made at the first frame, whose time is the start
+        self.sender = AlarmSender(transmit, node_id, max_rate=max_rate, repeat_interval=repeat_interval)
+        self.log = FaultLog(len(profiles))
+        self.observers = [self.log, *observers]
         self.first = self.last = math.nan
-        self.error_frames: dict[str, int] = {}
-        self._next_periodic = -math.inf
         self.trace: StepTrace | None = None
-        self._trace_to = None  # (stream, keep) of a trace to start with the pipeline
+        self._trace_to = None  # (stream, keep) of a trace to start with the engine
 
     def trace_steps(self, stream, keep: bool = False) -> None:
         """Trace every step (``trace.StepTrace``) into ``stream`` (or none), keeping the series with ``keep``."""
         self._trace_to = (stream, keep)
 
     @property
+    def faults(self) -> list[list[dict]]:
+        return self.log.faults
+
+    @property
     def frames(self) -> int:
-        return self.pipeline.counts.received if self.pipeline else 0
+        return self.engine.pipeline.counts.received if self.engine else 0
 
     def feed(self, msg: can.Message) -> None:
         """One frame as python-can reads it."""
@@ -88,63 +110,46 @@ class Replay:
 
     def feed_frame(self, t: float, can_id: int, data: bytes, is_extended: bool, is_remote: bool,
                    is_error: bool) -> None:
-        """One frame as ``candump.read_candump`` yields it."""
-        if self.pipeline is None:
-            self.pipeline = Pipeline(self.profiles, t)
-            self.first = t
-            if self._trace_to is not None:
-                self.trace = StepTrace(self._trace_to[0], self.pipeline.drives, keep=self._trace_to[1])
+        """One frame as ``candump.read_candump`` yields it; its timestamp is the time."""
+        engine = self.engine
+        if engine is None:
+            engine = self._start(t)
         self.last = t
-        if is_error:
-            self.pipeline.on_error_frame()
-            for kind in error_frame_kinds(can_id):
-                self.error_frames[kind] = self.error_frames.get(kind, 0) + 1
-        else:
-            events = self.pipeline.on_frame(can_id, data, t, is_extended, is_remote)
-            if self.trace is not None:
-                self.trace.observe()
-            if events:
-                self._emit(events, t)
-        if t >= self._next_periodic:
-            self._next_periodic = t + PERIODIC
-            self._emit(self.pipeline.check_silence(t), t)
-            self.sender.flush(t)
+        engine.on_frame(t, can_id, data, is_extended, is_remote, is_error, t)
+        if self.trace is not None:
+            self.trace.observe()
+        engine.tick(t, t)
 
-    def _emit(self, events, t: float) -> None:
-        for drive, event in events:
-            self.sender.submit(drive.profile.node_id, event, t)
-            index = self.pipeline.drives.index(drive)
-            faults = self.faults[index]
-            if event.transition is Transition.RAISE:
-                faults.append({"kind": event.kind.label, "raised": t, "raised_offset": t - self.first,
-                               "metric": _json_number(event.value), "cleared": None, "cleared_offset": None,
-                               "message": describe_event(drive, event)[1]})
-            else:
-                for fault in reversed(faults):
-                    if fault["kind"] == event.kind.label and fault["cleared"] is None:
-                        fault["cleared"], fault["cleared_offset"] = t, t - self.first
-                        break
+    def _start(self, t: float) -> Engine:
+        self.first = self.log.first = t
+        self.engine = Engine(Pipeline(self.profiles, t), self.sender, "replay", None, t, self.observers)
+        self.engine.bus_up(t)
+        self.engine.status.bus_state = "replay"
+        if self._trace_to is not None:
+            self.trace = StepTrace(self._trace_to[0], self.engine.pipeline.drives, keep=self._trace_to[1])
+        return self.engine
 
     def report(self) -> dict:
+        views = self.engine.drives() if self.engine else ()
         drives = []
         for index, profile in enumerate(self.profiles):
-            d = self.pipeline.drives[index] if self.pipeline else None
-            diagnosis = d.diagnosis if d else None
+            d = views[index] if views else None
             drives.append({
                 "name": profile.name,
                 "node_id": profile.node_id,
-                "steps_evaluated": diagnosis.steps_judged if d else 0,
-                "steps_not_evaluated": dict(diagnosis.not_evaluated) if d else {},
-                "incomplete_steps": d.assembler.incomplete if d else 0,
-                "malformed_frames": dict(d.malformed) if d else {},
-                "minimum_eq19": _json_number(diagnosis.minimum) if d else None,
-                "minimum_eq19_time": _json_number(diagnosis.minimum_time) if d else None,
+                "steps_evaluated": d.steps_judged if d else 0,
+                "steps_not_evaluated": d.not_evaluated if d else {},
+                "incomplete_steps": d.incomplete_steps if d else 0,
+                "malformed_frames": d.malformed if d else {},
+                "minimum_eq19": _json_number(d.minimum) if d else None,
+                "minimum_eq19_time": _json_number(d.minimum_time) if d else None,
                 "gamma": profile.gamma,
                 "faults": self.faults[index],
             })
-        counts = asdict(self.pipeline.counts) if self.pipeline else {}
+        counts = asdict(self.engine.pipeline.counts) if self.engine else {}
+        error_frames = dict(self.engine.status.error_frames) if self.engine else {}
         return {"first_frame": _json_number(self.first), "last_frame": _json_number(self.last),
-                "frames": dict(counts), "error_frames": self.error_frames,
+                "frames": dict(counts), "error_frames": error_frames,
                 "alarms": asdict(self.sender.counts), "drives": drives}
 
 

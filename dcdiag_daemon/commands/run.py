@@ -16,7 +16,6 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import replace
-from datetime import datetime, timezone
 from pathlib import Path
 
 import can
@@ -34,7 +33,8 @@ from ..core.trajectory import preset
 from ..daemon import Daemon, DaemonOptions, Hooks
 from ..errors import DcdiagError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK, exit_status
-from ..history import FaultHistory, HistoryRecord, state_directory, utc_timestamp
+from ..engine import Callbacks, HistoryWriter
+from ..history import FaultHistory, state_directory
 from ..liveview import LiveView
 from ..notify import Notifier, WatchdogPacer
 from ..pipeline import Pipeline
@@ -43,7 +43,7 @@ from ..reporting import LineReporter, one_line, under_journal
 from ..simulated_frames import FrameEncoder, SimulatedDrive, common_step
 from ..sparkplug.settings import DEFAULT_RATE as DEFAULT_MQTT_RATE
 from ..sparkplug.settings import config_path as mqtt_config_path, resolve as resolve_mqtt
-from ..status import clock_text, describe_event, summary_line
+from ..status import clock_text, summary_line
 from ..status_socket import StatusServer, StatusSocketError, default_socket_path
 
 DEFAULT_PROFILES = "/etc/dcdiag"
@@ -209,17 +209,14 @@ def run_daemon(args: argparse.Namespace) -> int:
 
     faults_seen = []
 
-    def record(drive, event, now):
-        faults_seen.append((drive.profile.name, event, now))
+    def on_fault(drive, event, now):
+        faults_seen.append((drive.name, event, now))
         if edge is not None:
-            edge.offer_event(drive.profile.name, event)
-        if history is None:
-            return
-        history.append(HistoryRecord(
-            timestamp=utc_timestamp(datetime.fromtimestamp(now, timezone.utc)),
-            drive=drive.profile.name, node_id=drive.profile.node_id, fault=event.kind.label,
-            action="raise" if event.transition is Transition.RAISE else "clear",
-            metric=event.value, message=describe_event(drive, event)[1]))
+            edge.offer_event(drive.name, event)
+
+    observers = [Callbacks(on_line=reporter.line if live is None else None, on_fault=on_fault)]
+    if history is not None:
+        observers.append(HistoryWriter(history))
 
     def reload(now):
         notifier.reloading()
@@ -239,8 +236,6 @@ def run_daemon(args: argparse.Namespace) -> int:
             live.update(snap)
 
     hooks = Hooks(
-        on_line=reporter.line if live is None else (lambda line: None),
-        on_fault=record,
         on_snapshot=on_snapshot,
         on_ready=lambda: notifier.ready(f"judging {len(profiles)} drives on {settings.describe()}"),
         on_tick=lambda now, healthy: pacer.maybe_ping(time.monotonic(), healthy),
@@ -250,14 +245,14 @@ def run_daemon(args: argparse.Namespace) -> int:
                             max_alarm_rate=args.max_alarm_rate, alarm_repeat=args.alarm_repeat)
     link_up = (lambda: link_is_up(settings.channel)) if settings.interface == "socketcan" else (lambda: None)
     daemon = Daemon(lambda ids: open_bus(settings, ids), pipeline, settings.describe(), settings.bitrate,
-                    options, hooks, link_up=link_up)
+                    options, hooks, link_up=link_up, observers=observers)
     if history is not None:
         for old in history.recent(HISTORY_LINES):
-            daemon.status.add_event(start, 6, f"history {old.timestamp} {old.action.upper()} {old.drive} {old.fault}")
+            daemon.engine.status.add_event(start, 6, f"history {old.timestamp} {old.action.upper()} {old.drive} "
+                                           f"{old.fault}")
     if not compiled():  # installed without a C compiler: it judges the same, at about 3 x the CPU a frame
-        hooks.on_line(daemon.status.add_event(
-            start, 4, "NOTE the per-frame path runs as plain Python, not compiled at install "
-            "(README: The compiled per-frame path)"))
+        daemon.engine.line(start, 4, "NOTE the per-frame path runs as plain Python, not compiled at install "
+                           "(README: The compiled per-frame path)")
 
     def on_stop(signum, frame):
         notifier.stopping()

@@ -57,6 +57,15 @@ class DriveDiagnosis:
         kinds = [d.kind for d, b in zip(self.detectors, self.debouncers) if b.active]
         return kinds + [FaultKind.NO_DATA] if self.silent else kinds
 
+    @property
+    def window_minimum(self) -> float:
+        """eq. 19's min over the decision window (the paper's), nan before the first judged step."""
+        return self.debouncers[0].window_minimum
+
+    def resume(self, now: float) -> None:
+        """The bus is up (opened, or back after it was down) at ``now``: silence counts from here."""
+        self.last_seen = max(self.last_seen, now)
+
     def observe(self, sample: Sample) -> list[FaultEvent]:
         events = []
         self.last_seen = sample.time

@@ -153,7 +153,7 @@ class Reference:
         import can
 
         r = self.replay
-        judged = r.pipeline.drives[0].diagnosis.steps_judged if r.pipeline else 0
+        judged = r.engine.drives()[0].steps_judged if r.engine else 0
         first = last = None
         for msg in can.LogReader(str(path)):
             r.feed(msg)
@@ -166,7 +166,7 @@ class Reference:
             for action, t in (("RAISE", f["raised"]), ("CLEAR", f["cleared"])):
                 if t is not None and first <= t <= last:
                     events.append((t, action, f["kind"]))
-        return {"judged": r.pipeline.drives[0].diagnosis.steps_judged - judged,
+        return {"judged": r.engine.drives()[0].steps_judged - judged,
                 "transitions": [(a, k) for _t, a, k in sorted(events)], "first": first, "last": last}
 
 

@@ -1,0 +1,67 @@
+"""A read-only view of one drive's state: what status, the live view and reports read.
+
+They read this, never the pipeline's working objects (a detector's
+debouncer, the assembler's counters), so that nothing outside the
+pipeline can change what it judges, and the pipeline's insides can change
+without them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .core.decision import FaultKind, Judgement
+from .core.profile import DriveProfile
+from .core.sample import Sample
+from .pipeline import Drive
+
+
+@dataclass(frozen=True)
+class DriveView:
+    index: int  # the drive's place in the pipeline, in the profiles' order
+    profile: DriveProfile
+    last_sample: Sample | None
+    judgement: Judgement  # eq. 19's word on the last step
+    statistics: dict[str, float]  # each detector's statistic of the last step, by fault kind
+    window_minimum: float  # the least eq. 19 value of the decision window, nan before the first
+    active: tuple[FaultKind, ...]
+    silent: bool
+    steps_judged: int
+    not_evaluated: dict[str, int]
+    malformed: dict[str, int]
+    incomplete_steps: int
+    minimum: float  # the least eq. 19 value since the start (inf before the first), and when (nan before)
+    minimum_time: float
+
+    @property
+    def name(self) -> str:
+        return self.profile.name
+
+    @property
+    def node_id(self) -> int:
+        return self.profile.node_id
+
+    @property
+    def state(self) -> str:
+        """ok, fault, no data, waiting, at rest, or why the last step was not judged."""
+        if self.silent:
+            return "no data"
+        if self.last_sample is None:
+            return "waiting"
+        if self.active:
+            return "fault"
+        if self.judgement.passed is None:
+            return "at rest" if self.judgement.reason == "standstill" else self.judgement.reason
+        return "ok"
+
+
+def view_of(drive: Drive, index: int) -> DriveView:
+    d = drive.diagnosis
+    return DriveView(
+        index=index, profile=drive.profile, last_sample=d.last_sample, judgement=d.last_judgements[0],
+        statistics={det.kind.label: j.value for det, j in zip(d.detectors, d.last_judgements)},
+        window_minimum=d.window_minimum, active=tuple(d.active), silent=d.silent, steps_judged=d.steps_judged,
+        not_evaluated=dict(d.not_evaluated), malformed=dict(drive.malformed),
+        incomplete_steps=drive.assembler.incomplete, minimum=d.minimum,
+        minimum_time=d.minimum_time,
+    )

@@ -1,0 +1,207 @@
+"""The event engine: the one path from frames to everything the daemon says.
+
+Frames and the time go in (``on_frame``, ``tick``); alarm frames (through
+the ``AlarmSender`` it is handed), journal lines and fault events (to its
+observers) and a status snapshot come out.  The live daemon, ``replay`` and
+the benchmarks all drive this one object, so a replay says what the daemon
+would have said: the same alarm frames for the same frames.  What is not
+here belongs to a transport: opening and re-opening a bus (daemon.py),
+reading a file (commands/replay.py).
+
+The engine reads no clock: every call says what time it is.  Live that is
+the wall clock; in a replay, the log's.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import asdict
+from datetime import datetime, timezone
+
+from .alarms import AlarmSender
+from .bus import error_frame_kinds
+from .core.decision import FaultKind, Transition
+from .core.diagnosis import FaultEvent
+from .drivestate import DriveView, view_of
+from .history import CLEAR, RAISE, FaultHistory, HistoryRecord, utc_timestamp
+from .pipeline import Drive, Pipeline
+from .status import EventLine, Snapshot, StatusTracker, describe_event
+
+log = logging.getLogger(__name__)
+
+PERIODIC = 0.01  # s between silence checks and alarm flushes
+BUS_DRIVE_ID = 0  # the DriveId of an alarm about the bus itself
+UNHEALTHY_AFTER = 100  # consecutive frames that raised: the receive path is broken
+
+
+class Observer:
+    """Told what the engine decides; subclass and override what you need (each does nothing here)."""
+
+    def on_line(self, line: EventLine) -> None:
+        """A line for the operator (terminal, journal)."""
+
+    def on_fault(self, drive: DriveView, event: FaultEvent, now: float) -> None:
+        """A drive's fault raised or cleared (the history records it); ``drive`` as it is after it."""
+
+
+class HistoryWriter(Observer):
+    """Appends every raise and clear to the fault history; ``now`` is wall-clock time."""
+
+    def __init__(self, history: FaultHistory):
+        self.history = history
+
+    def on_fault(self, drive: DriveView, event: FaultEvent, now: float) -> None:
+        self.history.append(HistoryRecord(
+            timestamp=utc_timestamp(datetime.fromtimestamp(now, timezone.utc)),
+            drive=drive.name, node_id=drive.node_id, fault=event.kind.label,
+            action=RAISE if event.transition is Transition.RAISE else CLEAR,
+            metric=event.value, message=describe_event(drive.profile, event)[1]))
+
+
+class Engine:
+    def __init__(self, pipeline: Pipeline, alarms: AlarmSender, bus: str, bitrate: int | None, now: float,
+                 observers: Iterable[Observer] = ()):
+        self.pipeline = pipeline
+        self.alarms = alarms
+        self.observers = list(observers)
+        self.status = StatusTracker(len(pipeline.drives), bus, bitrate, now)
+        self.bus_off = False
+        self.failures_in_a_row = 0
+        self._logged: set[tuple[str, type]] = set()
+        self._next_periodic = now
+
+    # -- in ------------------------------------------------------------------
+
+    def on_frame(self, timestamp: float, can_id: int, data: bytes, is_extended: bool, is_remote: bool,
+                 is_error: bool, now: float) -> None:
+        """One received frame; ``timestamp`` is its own (the steps are timed by it), ``now`` the engine's time."""
+        try:
+            if is_error:
+                self._error_frame(can_id, now)
+            else:
+                if self.bus_off:
+                    self._bus_fault(Transition.CLEAR, "frames flow again", now)
+                events = self.pipeline.on_frame(can_id, data, timestamp, is_extended, is_remote)
+                if events:
+                    self._emit(events, now)
+            self.failures_in_a_row = 0
+        except Exception as err:  # noqa: BLE001 - the receive path must never die quietly
+            self.failures_in_a_row += 1
+            self.caught("handling a frame", err, f"frame {can_id:#x} {bytes(data).hex()} at {timestamp}", now)
+
+    def tick(self, now: float, heard_until: float | None) -> bool:
+        """Periodic work, every ``PERIODIC`` s of ``now``; True when it was done.
+
+        ``heard_until``: the bus is known quiet up to this time of the frames' clock
+        (a backlog in a queue must not look like drives that stopped), or None while the
+        bus is not up: a dead bus silences every drive, and that is one bus event, not theirs.
+        """
+        if now < self._next_periodic:
+            return False
+        self._next_periodic = now + PERIODIC
+        try:
+            if heard_until is not None:
+                events = self.pipeline.check_silence(heard_until)
+                if events:
+                    self._emit(events, now)
+            self.alarms.flush(now)
+        except Exception as err:  # noqa: BLE001
+            self.caught("periodic work", err, "", now)
+        return True
+
+    def bus_up(self, now: float) -> None:
+        """The bus is open, or back: silence counts from ``now``."""
+        self.status.bus_state = "up"
+        self.pipeline.resume(now)
+
+    def interrupt(self) -> None:
+        """The bus was down or gone: no step is assembled across the gap."""
+        self.pipeline.interrupt()
+
+    def replace_pipeline(self, pipeline: Pipeline) -> None:
+        """New profiles (a reload); alarms, status and events carry on."""
+        self.pipeline = pipeline
+        self.status.replace_drives(len(pipeline.drives))
+
+    # -- out -----------------------------------------------------------------
+
+    def line(self, now: float, priority: int, text: str, keep: bool = True) -> None:
+        """An operator line (syslog ``priority``) told to the observers; an event kept in the status if ``keep``."""
+        line = self.status.add_event(now, priority, text) if keep else EventLine(now, priority, text)
+        for observer in self.observers:
+            observer.on_line(line)
+
+    def drives(self) -> tuple[DriveView, ...]:
+        return tuple(view_of(d, i) for i, d in enumerate(self.pipeline.drives))
+
+    def snapshot(self, now: float) -> Snapshot:
+        return self.status.snapshot(now, asdict(self.pipeline.counts), self.drives(), asdict(self.alarms.counts))
+
+    def sample(self, now: float) -> None:
+        """A status sample (sparklines, rates), a few times a second."""
+        self.status.sample(now, self.pipeline.counts.received, self.drives())
+
+    @property
+    def healthy(self) -> bool:
+        return self.failures_in_a_row < UNHEALTHY_AFTER
+
+    def caught(self, where: str, err: Exception, context: str, now: float) -> None:
+        """An exception survived: counted, logged once per place and kind, said in a line."""
+        self.status.errors += 1
+        key = (where, type(err))
+        if key not in self._logged:
+            self._logged.add(key)
+            log.error("error %s (%s); counted, and logged once: %s", where, context, err, exc_info=err)
+            self.line(now, 3, f"ERROR {where}: {type(err).__name__}: {err} (counted; logged once)")
+
+    # -- inside --------------------------------------------------------------
+
+    def _error_frame(self, can_id: int, now: float) -> None:
+        self.pipeline.on_error_frame()
+        kinds = error_frame_kinds(can_id)
+        counts = self.status.error_frames
+        for kind in kinds:
+            counts[kind] = counts.get(kind, 0) + 1
+        if "bus_off" in kinds and not self.bus_off:
+            self._bus_fault(Transition.RAISE, "bus-off: the controller has left the bus", now)
+        elif "restarted" in kinds and self.bus_off:
+            self._bus_fault(Transition.CLEAR, "the controller restarted after bus-off", now)
+
+    def _bus_fault(self, transition: Transition, why: str, now: float) -> None:
+        """Fault 5 of the bus itself, with DriveId 0: raised on bus-off, cleared when it is back."""
+        self.bus_off = transition is Transition.RAISE
+        self.alarms.submit(BUS_DRIVE_ID, FaultEvent(now, FaultKind.BUS, transition, math.nan), now)
+        priority, verb = (3, "RAISE") if self.bus_off else (5, "CLEAR")
+        self.line(now, priority, f"{verb} bus {self.status.bus} {FaultKind.BUS.label}: {why}")
+
+    def _emit(self, events: list[tuple[Drive, FaultEvent]], now: float) -> None:
+        drives = self.pipeline.drives
+        for drive, event in events:
+            try:
+                self.alarms.submit(drive.profile.node_id, event, now)
+                view = view_of(drive, drives.index(drive))
+                line = self.status.fault_event(view, event, now)
+                for observer in self.observers:
+                    observer.on_line(line)
+                    observer.on_fault(view, event, now)
+            except Exception as err:  # noqa: BLE001
+                self.caught("reporting a fault", err, f"{drive.profile.name} {event}", now)
+
+
+class Callbacks(Observer):
+    """An observer of plain functions, for a caller that needs one or two."""
+
+    def __init__(self, on_line: Callable[[EventLine], None] | None = None,
+                 on_fault: Callable[[DriveView, FaultEvent, float], None] | None = None):
+        self._on_line = on_line
+        self._on_fault = on_fault
+
+    def on_line(self, line: EventLine) -> None:
+        if self._on_line is not None:
+            self._on_line(line)
+
+    def on_fault(self, drive: DriveView, event: FaultEvent, now: float) -> None:
+        if self._on_fault is not None:
+            self._on_fault(drive, event, now)
