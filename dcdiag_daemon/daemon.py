@@ -108,12 +108,13 @@ class Daemon:
         except can.CanOperationError as err:
             self._bus_error(err)
             return
-        if msg is None:
-            self._heard_until = self.clock()  # the queue is drained: the bus is quiet up to now
-            return
         # Silence is judged on the frames' own clock: a backlog in our queue must
         # not look like a drive that stopped talking.
-        self._heard_until = msg.timestamp
+        if msg is None:
+            # the queue is drained: the bus is quiet up to now
+            self._heard_until = max(self._heard_until, self.clock())
+            return
+        self._heard_until = max(self._heard_until, msg.timestamp)
         now = self.clock()
         if self.engine.status.bus_state != "up":
             self._bus_up(now)

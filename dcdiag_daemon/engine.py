@@ -70,7 +70,7 @@ class Engine:
         self.bus_off = False
         self.failures_in_a_row = 0
         self._logged: set[tuple[str, type]] = set()
-        self._next_periodic = now
+        self._next_periodic = self._next_silence_check = now
 
     # -- in ------------------------------------------------------------------
 
@@ -92,20 +92,23 @@ class Engine:
             self.caught("handling a frame", err, f"frame {can_id:#x} {bytes(data).hex()} at {timestamp}", now)
 
     def tick(self, now: float, heard_until: float | None) -> bool:
-        """Periodic work, every ``PERIODIC`` s of ``now``; True when it was done.
+        """Periodic work; True when the alarm flush (every ``PERIODIC`` s of ``now``) was due.
 
-        ``heard_until``: the bus is known quiet up to this time of the frames' clock
-        (a backlog in a queue must not look like drives that stopped), or None while the
-        bus is not up: a dead bus silences every drive, and that is one bus event, not theirs.
+        ``heard_until``: the bus is known quiet up to this time of the frames' clock, or None
+        while the bus is not up (a dead bus silences every drive, and that is one bus event, not
+        theirs).  Silence is checked every ``PERIODIC`` s of that clock, not of ``now``: a backlog
+        in a queue must not look like drives that stopped, and a replay, whose only clock is the
+        frames', checks at the very same moments as the daemon did.
         """
-        if now < self._next_periodic:
-            return False
-        self._next_periodic = now + PERIODIC
         try:
-            if heard_until is not None:
+            if heard_until is not None and heard_until >= self._next_silence_check:
+                self._next_silence_check = heard_until + PERIODIC
                 events = self.pipeline.check_silence(heard_until)
                 if events:
                     self._emit(events, now)
+            if now < self._next_periodic:
+                return False
+            self._next_periodic = now + PERIODIC
             self.alarms.flush(now)
         except Exception as err:  # noqa: BLE001
             self.caught("periodic work", err, "", now)

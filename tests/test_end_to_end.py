@@ -3,68 +3,42 @@
 The alarm frames are decoded with cantools from the shipped DBC.
 """
 
-import itertools
-import threading
 import time
 
 import can
 import cantools
 import pytest
 
-from dcdiag_daemon.bus import filters_for
 from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.core.faults import parse_fault
-from dcdiag_daemon.daemon import Daemon, DaemonOptions
 from dcdiag_daemon.engine import Callbacks
-from dcdiag_daemon.pipeline import Pipeline
 from dcdiag_daemon.profiles import load_profiles
 from dcdiag_daemon.simulated_frames import FrameSource, SimulatedDrive
 
 from .conftest import DRIVES
+from .virtual_daemon import live_daemon
 
 DB = cantools.database.load_file(str(DRIVES / "dcdiag.dbc"))
-_channels = itertools.count()
 
 
 def judge(profiles, drives, steps, seed=7):
     """Play ``steps`` simulated steps onto a virtual bus judged by a daemon; returns (events, alarms, daemon)."""
-    channel = f"e2e-{next(_channels)}"
     # Simulated first, then sent faster than real time: the frames' own clock must never fall
     # behind the wall clock, or the daemon would rightly see the drives go silent.
     source = FrameSource(drives, seed, horizon=steps * drives[0].profile.step)
     frames = source.chunk(steps)
     events = []
-    pipeline = Pipeline(profiles, time.time())
-    daemon = Daemon(lambda ids: can.Bus(channel, interface="virtual", can_filters=filters_for(ids)),
-                    pipeline, channel, None, DaemonOptions(node_id=0x7E),
-                    observers=[Callbacks(on_fault=lambda drive, event, now: events.append((drive.name, event)))])
-    capture = can.Bus(channel, interface="virtual")
-    sender = can.Bus(channel, interface="virtual", preserve_timestamps=True)
-    thread = threading.Thread(target=daemon.run)
-    thread.start()
-    try:
-        while daemon.bus is None:
-            time.sleep(0.01)
+    with live_daemon(profiles, observers=[Callbacks(on_fault=lambda d, event, now: events.append((d.name, event)))]) \
+            as live:
         source.t0 = time.time() + 0.1
         for t, can_id, data, extended in frames:
-            sender.send(can.Message(timestamp=source.t0 + t, arbitration_id=can_id, data=data,
-                                    is_extended_id=extended))
-        sent = len(frames)
-        deadline = time.monotonic() + 120
-        while daemon.engine.pipeline.counts.received < sent and time.monotonic() < deadline:
-            time.sleep(0.02)
-        assert daemon.engine.pipeline.counts.received == sent
+            live.sender.send(can.Message(timestamp=source.t0 + t, arbitration_id=can_id, data=data,
+                                         is_extended_id=extended))
+        live.wait_received(len(frames))
         time.sleep(0.05)
-    finally:
-        daemon.stop_requested.set()
-        thread.join()
-        alarms = []
-        while (msg := capture.recv(0)) is not None:
-            if msg.arbitration_id == 0x0FE:
-                alarms.append(DB.decode_message(msg.arbitration_id, msg.data))
-        capture.shutdown()
-        sender.shutdown()
-    return events, alarms, daemon, source
+        live.stop()
+        alarms = [DB.decode_message(m.arbitration_id, m.data) for m in live.captured(0x0FE)]
+    return events, alarms, live.daemon, source
 
 
 def test_a_healthy_drive_raises_no_alarm_over_100000_steps():

@@ -1,0 +1,74 @@
+"""A live daemon in a thread on python-can's virtual bus, with a bus to send on and one that hears all.
+
+What the in-process end-to-end tests share: frames sent on ``sender`` reach
+the daemon as from the drives, and ``capture`` hears whatever the daemon
+sends (alarm frames, heartbeats).
+"""
+
+import itertools
+import threading
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import can
+
+from dcdiag_daemon.bus import filters_for
+from dcdiag_daemon.daemon import Daemon, DaemonOptions
+from dcdiag_daemon.pipeline import Pipeline
+
+_channels = itertools.count()
+
+
+@dataclass
+class LiveDaemon:
+    daemon: Daemon
+    sender: can.BusABC  # keeps the timestamps it is given
+    capture: can.BusABC
+    thread: threading.Thread
+
+    def stop(self) -> None:
+        """Stop the daemon and wait for its loop to end (it closes its bus)."""
+        self.daemon.stop_requested.set()
+        self.thread.join()
+
+    def wait_received(self, count: int, timeout: float = 120.0) -> None:
+        """Until the daemon has received ``count`` frames."""
+        deadline = time.monotonic() + timeout
+        while self.daemon.engine.pipeline.counts.received < count and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert self.daemon.engine.pipeline.counts.received == count
+
+    def captured(self, can_id: int) -> list[can.Message]:
+        """The frames of ``can_id`` heard so far (and not taken before)."""
+        out = []
+        while (msg := self.capture.recv(0)) is not None:
+            if msg.arbitration_id == can_id:
+                out.append(msg)
+        return out
+
+
+@contextmanager
+def live_daemon(profiles, options: DaemonOptions | None = None, filtered: bool = True, observers=()):
+    """``filtered``: the daemon's bus filters as it asks; off to let error frames through, which python-can
+    filters by id on the virtual bus (SocketCAN passes them beside the filters)."""
+    channel = f"live-{next(_channels)}"
+
+    def open_bus(ids):
+        return can.Bus(channel, interface="virtual", can_filters=filters_for(ids) if filtered else None)
+
+    daemon = Daemon(open_bus, Pipeline(profiles, time.time()), channel, None, options or DaemonOptions(node_id=0x7E),
+                    observers=observers)
+    capture = can.Bus(channel, interface="virtual")
+    sender = can.Bus(channel, interface="virtual", preserve_timestamps=True)
+    thread = threading.Thread(target=daemon.run)
+    thread.start()
+    try:
+        while daemon.bus is None:
+            time.sleep(0.01)
+        yield LiveDaemon(daemon, sender, capture, thread)
+    finally:
+        daemon.stop_requested.set()
+        thread.join()
+        capture.shutdown()
+        sender.shutdown()
