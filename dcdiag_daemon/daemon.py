@@ -166,7 +166,7 @@ class Daemon:
             return
         self._retry = 0
         self.engine.alarms.transmit = None if self.options.listen_only else transmitter(self.bus)
-        self._bus_up(now)
+        self._bus_up(self.clock())  # silence counts from when the bus is open, which may take a while
         if not self._ready:
             self._ready = True
             self.hooks.on_ready()
