@@ -97,10 +97,7 @@ def _do_fleet(args: argparse.Namespace) -> int:
             time.sleep(SUMMARY_INTERVAL)
     except KeyboardInterrupt:
         return EXIT_OK
-    except BrokenPipeError:
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return EXIT_OK
-    finally:
+    finally:  # a closed pipe (`| head -1`) is cli.main's to end quietly
         subscriber.close()
 
 
