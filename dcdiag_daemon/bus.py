@@ -1,17 +1,24 @@
 """Opening the bus the way python-can users expect, and talking to it.
 
-Flags win; then python-can's own configuration (``CAN_INTERFACE``,
-``CAN_CHANNEL``, ``CAN_BITRATE``, ``~/.canrc``, ``/etc/can.conf``); and when a
-channel is given but no interface anywhere, socketcan.
+The flags are python-can's own, added by its ``can.cli.add_bus_arguments``
+(``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``, ``--fd``,
+``--data-bitrate``, ``--timing``, ``--bus-kwargs``), with ``--bus`` kept as
+an alias of ``--channel``.  Flags win; then python-can's own configuration
+(``CAN_INTERFACE``, ``CAN_CHANNEL``, ``CAN_BITRATE``, ``~/.canrc``,
+``/etc/can.conf``); and when a channel is given but no interface anywhere,
+socketcan.
 """
 
 from __future__ import annotations
 
+import argparse
 import errno
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
 
 import can
+import can.cli
 
 from .errors import BusUnavailable, ConfigurationError, TransmitQueueFull
 
@@ -27,28 +34,63 @@ class BusSettings:
     interface: str
     channel: str
     bitrate: int | None
+    fd: bool = False
+    data_bitrate: int | None = None
+    timing: Any = None  # can.BitTiming or can.BitTimingFd, from --timing
+    extra: Mapping[str, Any] = field(default_factory=dict)  # --bus-kwargs, handed to can.Bus as they are
 
     def describe(self) -> str:
         rate = f" at {self.bitrate // 1000} kbit/s" if self.bitrate else ""
-        return f"{self.channel} ({self.interface}{rate})"
+        data = f", data {self.data_bitrate // 1000} kbit/s" if self.fd and self.data_bitrate else ""
+        return f"{self.channel} ({self.interface}{' FD' if self.fd else ''}{rate}{data})"
 
 
-def resolve_settings(channel: str | None, interface: str | None, bitrate: int | None) -> BusSettings:
+BUS_FLAGS_TITLE = "bus (python-can's flags; they win over CAN_INTERFACE, CAN_CHANNEL, CAN_BITRATE, ~/.canrc)"
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> Any:
+    """python-can's bus flags, as its own tools spell them, and ``--bus`` for ``-c/--channel``; their group."""
+    can.cli.add_bus_arguments(parser, group_title=BUS_FLAGS_TITLE)
+    group = parser._action_groups[-1]  # the group python-can has just added: argparse hands out no other handle
+    group.add_argument("--bus", dest="channel", default=argparse.SUPPRESS, metavar="CHANNEL",
+                       help="the same as -c/--channel (the name dcdiag gave it first)")
+    return group
+
+
+BUS_FLAG_DESTS = ("channel", "interface", "bitrate", "fd", "data_bitrate", "timing", "bus_kwargs")
+"""Where ``add_bus_arguments`` puts its flags' values; each is absent unless given."""
+
+
+def settings_from_args(args: argparse.Namespace) -> BusSettings:
+    """The settings from the flags of ``add_bus_arguments`` over python-can's configuration."""
+    return resolve_settings(getattr(args, "channel", None), getattr(args, "interface", None),
+                            getattr(args, "bitrate", None), fd=getattr(args, "fd", False),
+                            data_bitrate=getattr(args, "data_bitrate", None), timing=getattr(args, "timing", None),
+                            extra=getattr(args, "bus_kwargs", {}))
+
+
+def resolve_settings(channel: str | None, interface: str | None, bitrate: int | None, *, fd: bool = False,
+                     data_bitrate: int | None = None, timing: Any = None,
+                     extra: Mapping[str, Any] | None = None) -> BusSettings:
     """The settings from flags over python-can's configuration."""
     config = {**can.util.load_file_config(), **can.util.load_environment_config()}
     chosen_channel = channel or config.get("channel")
     if chosen_channel is None:
-        raise BusConfigError("no CAN channel: give --bus CHANNEL, or set CAN_CHANNEL or a python-can config file")
+        raise BusConfigError("no CAN channel: give -c/--channel CHANNEL, or set CAN_CHANNEL or a python-can "
+                             "config file")
     chosen_interface = interface or config.get("interface") or DEFAULT_INTERFACE
     if chosen_interface not in can.VALID_INTERFACES:
         raise BusConfigError(f"unknown CAN interface {chosen_interface!r}; "
                              f"python-can knows: {', '.join(sorted(can.VALID_INTERFACES))}")
-    rate = bitrate if bitrate is not None else config.get("bitrate")
-    try:
-        rate = int(rate) if rate else None
-    except ValueError:
-        raise BusConfigError(f"CAN bitrate {rate!r} from python-can's configuration is not a whole number") from None
-    return BusSettings(chosen_interface, str(chosen_channel), rate)
+    rates = []
+    for name, flag in (("bitrate", bitrate), ("data_bitrate", data_bitrate)):
+        rate = flag if flag is not None else config.get(name)
+        try:
+            rates.append(int(rate) if rate else None)
+        except ValueError:
+            raise BusConfigError(f"CAN {name} {rate!r} from python-can's configuration is not a whole number") from None
+    chosen_fd = fd or str(config.get("fd", "")).lower() in ("1", "true", "yes")
+    return BusSettings(chosen_interface, str(chosen_channel), rates[0], chosen_fd, rates[1], timing, dict(extra or {}))
 
 
 def filters_for(ids: Sequence[tuple[int, bool]]) -> list[dict]:
@@ -57,10 +99,13 @@ def filters_for(ids: Sequence[tuple[int, bool]]) -> list[dict]:
 
 
 def open_bus(settings: BusSettings, filter_ids: Sequence[tuple[int, bool]]) -> can.BusABC:
-    kwargs = {"interface": settings.interface, "channel": settings.channel,
-              "can_filters": filters_for(filter_ids)}
-    if settings.bitrate:
-        kwargs["bitrate"] = settings.bitrate
+    kwargs: dict[str, Any] = {**settings.extra, "interface": settings.interface, "channel": settings.channel,
+                              "can_filters": filters_for(filter_ids)}
+    for name in ("bitrate", "data_bitrate", "timing"):
+        if getattr(settings, name):
+            kwargs[name] = getattr(settings, name)
+    if settings.fd:
+        kwargs["fd"] = True
     return can.Bus(**kwargs)
 
 

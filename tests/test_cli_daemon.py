@@ -29,15 +29,17 @@ def test_bad_profile_stops_the_start_with_78_naming_file_and_key(tmp_path):
     assert f"{bad}: criterion.gamma:" in err.strip().splitlines()[-1]
 
 
-def test_unknown_interface_is_a_configuration_error():
+def test_unknown_interface_flag_is_a_usage_error():
+    # python-can's own -i/--interface takes a choice of its interfaces: a wrong one is the command line's
     p = daemon("--bus", "x", "--interface", "no-such-thing", "--profiles", str(DRIVES))
     out, err = p.communicate(timeout=30)
-    assert p.returncode == 78 and "unknown CAN interface 'no-such-thing'" in err
+    assert p.returncode == 64 and "argument -i/--interface: invalid choice: 'no-such-thing'" in err
 
 
 def test_channel_from_the_environment_and_a_missing_one():
     p = daemon("--profiles", str(DRIVES), env={"CAN_INTERFACE": "no-such-thing", "CAN_CHANNEL": "x"})
     assert p.communicate(timeout=30)[1].count("unknown CAN interface 'no-such-thing'") == 1
+    assert p.returncode == 78  # python-can's configuration, not the command line
     p = daemon("--profiles", str(DRIVES))
     out, err = p.communicate(timeout=30)
     assert p.returncode == 78 and "no CAN channel" in err

@@ -23,7 +23,7 @@ from rich.console import Console
 
 from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL
 from .. import __version__, compiled
-from ..bus import BusSettings, link_is_up, open_bus, resolve_settings
+from ..bus import BusSettings, add_bus_arguments, link_is_up, open_bus, settings_from_args
 from ..codec import DEFAULT_NODE_ID, SHIPPED_DRIVES, SYNC_ID
 from ..core.decision import Transition
 from ..core.faults import Fault
@@ -72,11 +72,7 @@ def node_id(text: str) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    bus = parser.add_argument_group("bus (flags win over CAN_INTERFACE, CAN_CHANNEL, CAN_BITRATE, ~/.canrc, /etc/can.conf)")
-    bus.add_argument("--bus", metavar="CHANNEL", help="CAN channel to judge, e.g. can0 or vcan0")
-    bus.add_argument("--interface", metavar="NAME",
-                     help="python-can interface (default: python-can's configuration, else socketcan)")
-    bus.add_argument("--bitrate", type=int, metavar="N", help="bit rate in bit/s, for interfaces that set it")
+    bus = add_bus_arguments(parser)
     bus.add_argument("--listen-only", action="store_true", help="judge and report, but send no frame at all")
     daemon = parser.add_argument_group("daemon")
     daemon.add_argument("--profiles", nargs="+", metavar="PATH",
@@ -187,7 +183,7 @@ def run_daemon(args: argparse.Namespace) -> int:
         if args.demo:
             settings = BusSettings("virtual", DEMO_CHANNEL, None)
         else:
-            settings = resolve_settings(args.bus, args.interface, args.bitrate)
+            settings = settings_from_args(args)
         profiles = load_profiles(paths)
         machine = _demo_machine(profiles) if args.demo else None
         start = time.time()

@@ -10,7 +10,7 @@ import time
 
 import can
 
-from ..bus import open_bus, resolve_settings
+from ..bus import BUS_FLAG_DESTS, add_bus_arguments, open_bus, settings_from_args
 from ..core.faults import CATALOGUE, FaultSpecError, parse_fault
 from ..core.trajectory import PRESETS
 from . import LOG_CHANNEL, check_log_suffix
@@ -40,10 +40,10 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("--duration", type=float, required=True, metavar="S", help="seconds to simulate")
     parser.add_argument("--seed", type=int, metavar="N", help="seed the sensor noise: the same seed, the same frames")
     parser.add_argument("--trajectory", choices=sorted(PRESETS), help="override every profile's trajectory")
-    target = parser.add_mutually_exclusive_group(required=True)
-    target.add_argument("--bus", metavar="CHANNEL", help="send in real time on this CAN channel")
-    target.add_argument("--output", metavar="FILE", help="write a log file (.log, .asc, .blf)")
-    parser.add_argument("--interface", metavar="NAME", help="python-can interface for --bus (default socketcan)")
+    parser.add_argument("--output", metavar="FILE",
+                        help="write a log file (.log, .asc, .blf), not the bus; without it, the frames go to the "
+                        "bus of the flags below or python-can's configuration, in real time")
+    add_bus_arguments(parser)
     parser.set_defaults(run=_do_simulate)
 
 
@@ -70,7 +70,10 @@ def _do_simulate(args: argparse.Namespace) -> int:
         check_log_suffix(args.output, "--output")
     if not args.duration > 0:
         raise UsageError(f"--duration must be positive, got {args.duration:g}")
-    settings = resolve_settings(args.bus, args.interface, None) if args.bus else None
+    if args.output and any(name in vars(args) for name in BUS_FLAG_DESTS):
+        raise UsageError("--output writes a log file, and the bus flags (-c/--channel, -i/--interface, ...) "
+                         "name a bus: give the one or the other")
+    settings = None if args.output else settings_from_args(args)
     try:
         if settings is not None:
             return _to_bus(drives, args, settings)
