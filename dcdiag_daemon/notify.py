@@ -237,18 +237,6 @@ class WatchdogPacer:
         """Seconds between pings: half the timeout, or None when disabled."""
         return None if self._timeout_usec is None else self._timeout_usec / 2e6
 
-    def time_until_due(self, now: float) -> float | None:
-        """Seconds until the next ping is due (0 if due now); None if disabled.
-
-        Useful to cap the loop's wait so it wakes up in time to ping.
-        """
-        interval = self.interval
-        if interval is None:
-            return None
-        if self._last_ping is None:
-            return 0.0
-        return max(0.0, self._last_ping + interval - now)
-
     def maybe_ping(self, now: float, healthy: bool) -> bool:
         """Ping if enabled, ``healthy``, and half the timeout has passed.
 

@@ -4,15 +4,18 @@ import json
 import subprocess
 import sys
 
+import cantools
 import pytest
 
 from bench import drives
 from bench.__main__ import main
-from bench.end_to_end import FAULTY_EVERY, toggling_drives, toggling_frames
+from bench.end_to_end import toggling_drives, toggling_frames
 from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.pipeline import Pipeline
 
-from .conftest import REPO
+from .conftest import DRIVES, REPO
+
+DBC = cantools.database.load_file(DRIVES / "dcdiag.dbc")
 
 
 def test_eight_drives_have_node_ids_1_to_8_and_frames_of_their_own():
@@ -24,19 +27,35 @@ def test_eight_drives_have_node_ids_1_to_8_and_frames_of_their_own():
 
 
 def test_the_alarm_harness_raises_and_clears_every_faulty_drive_in_turn():
+    # The expected events come from the frames as cantools decodes them, not from the harness's constants:
+    # with 1-of-1 debounce a drive raises at each step whose plan is over twice its speed (eq. 19 < 0 there)
+    # while it is clear, and clears at the next step whose plan is not.
     profiles = toggling_drives()
-    frames = toggling_frames(profiles, 3 * FAULTY_EVERY)
+    step = profiles[0].step
+    frames = toggling_frames(profiles, 12)
+    tpdo1, tpdo2 = (DBC.get_message_by_name(name) for name in ("TPDO1", "TPDO2"))
+    speed, plan = {}, {}
+    for t, can_id, data, _ in frames:
+        k = round(t / step)
+        if can_id & ~0x7F == tpdo1.frame_id:
+            speed[can_id - tpdo1.frame_id, k] = tpdo1.decode(data)["VelocityActual"]
+        elif can_id & ~0x7F == tpdo2.frame_id:
+            plan[can_id - tpdo2.frame_id, k] = tpdo2.decode(data)["VelocityDemand"]
+    expected, active = [], set()
+    for k in range(12):
+        for node in range(1, 9):
+            failing = plan[node, k] > 2.0 * speed[node, k]
+            if failing != (node in active):
+                expected.append((k, node, Transition.RAISE if failing else Transition.CLEAR))
+                (active.add if failing else active.discard)(node)
     pipeline = Pipeline(profiles, 0.0)
-    events = [(drive.profile.node_id, event) for t, can_id, data, extended in frames
+    events = [(drive, event) for t, can_id, data, extended in frames
               for drive, event in pipeline.on_frame(can_id, data, t, is_extended=extended)]
-    assert {e.kind for _, e in events} == {FaultKind.UNIDENTIFIABLE}
-    raised = [node for node, e in events if e.transition is Transition.RAISE]
-    cleared = [node for node, e in events if e.transition is Transition.CLEAR]
-    # step k raises the drives with (node - 1) % 4 == k % 4 and clears those of step k - 1: over 12 steps each
-    # drive raises 3 times, and only the last step's (nodes 4 and 8) stay raised
-    assert FAULTY_EVERY == 4
-    assert sorted(raised) == sorted(3 * list(range(1, 9)))
-    assert sorted(cleared + [4, 8]) == sorted(raised)
+    assert {event.kind for _, event in events} == {FaultKind.UNIDENTIFIABLE}
+    assert sorted((round(e.time / step), d.profile.node_id, e.transition) for d, e in events) == sorted(expected)
+    # every drive is faulty in turn, raised and cleared more than once: the harness exercises all eight
+    assert {node for _, node, tr in expected if tr is Transition.CLEAR} == set(range(1, 9))
+    assert len(expected) >= 2 * 8 * 2
 
 
 def test_an_unknown_benchmark_is_refused():
@@ -53,4 +72,23 @@ def test_a_quick_run_prints_one_json_line_per_benchmark():
     assert {"name", "figures", "target", "pass", "quick"} <= set(result)
     assert result["name"] == "startup" and result["quick"] is True and isinstance(result["pass"], bool)
     assert result["figures"]["starts"] == 3 and result["figures"]["median_s"] > 0
-    assert out.returncode == (0 if result["pass"] else 1)
+
+
+@pytest.mark.parametrize("children, status", [
+    ([(0, {"name": "startup", "pass": True}), (0, {"name": "memory", "pass": True})], 0),
+    ([(0, {"name": "startup", "pass": True}), (0, {"name": "memory", "pass": False})], 1),
+    ([(0, {"name": "startup", "pass": True}), (3, None)], 1),  # a benchmark that crashed: not met
+])
+def test_the_exit_status_is_0_only_when_every_benchmark_met_its_target(monkeypatch, capsys, children, status):
+    # the children's results are given here, so that the status is checked against a known answer
+    replies = iter(children)
+
+    def child(command, **kwargs):
+        code, line = next(replies)
+        return subprocess.CompletedProcess(command, code, stdout=json.dumps(line) + "\n" if line else "")
+
+    monkeypatch.setattr(subprocess, "run", child)
+    assert main(["--quick", "startup", "memory"]) == status
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [line["name"] for line in lines] == ["startup", "memory"]
+    assert [line["pass"] for line in lines] == [line is not None and line["pass"] for _, line in children]

@@ -2,11 +2,14 @@
 
 import math
 
+import cantools
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dcdiag_daemon.core.decision import Debouncer, FaultKind, Judgement, Transition
 from dcdiag_daemon.core.profile import DecisionSettings
+
+from .conftest import DRIVES
 
 GOOD, BAD, SKIP = Judgement(True, 0.5), Judgement(False, -1.0), Judgement(None, math.nan)
 
@@ -57,10 +60,10 @@ def test_reset_forgets_the_window_but_keeps_the_fault():
 
 
 def test_fault_codes_match_the_dbc_value_table():
-    # drives/dcdiag.dbc: VAL_ 254 Fault 0 "cleared" 1 "unidentifiable" ... 5 "bus"
-    assert [(k.value, k.label) for k in FaultKind] == [
-        (0, "cleared"), (1, "unidentifiable"), (2, "measuring_system"),
-        (3, "limit_exceeded"), (4, "no_data"), (5, "bus")]
+    # the alarm frame's Fault value table as cantools reads drives/dcdiag.dbc, not as the enum spells it
+    fault = cantools.database.load_file(DRIVES / "dcdiag.dbc").get_message_by_name("DcdiagAlarm") \
+        .get_signal_by_name("Fault")
+    assert {value: str(name) for value, name in fault.choices.items()} == {k.value: k.label for k in FaultKind}
 
 
 def test_a_clear_leaves_no_failures_behind_to_raise_again():

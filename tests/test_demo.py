@@ -13,8 +13,11 @@ def test_demo_runs_non_interactively_and_reports_its_fault():
     assert out.returncode == 0, out.stderr
     assert re.search(r"<3>RAISE y-axis \(node 2\) unidentifiable: eq. 19 value \S+ <= gamma 0.515", out.stderr)
     assert "<5>CLEAR y-axis (node 2) unidentifiable" in out.stderr
-    caught = re.search(r"demo: y-axis jammed \(24.75 N\*m\) at \S+: caught (\d+\.\d+) s later", out.stdout)
-    assert caught and float(caught.group(1)) < 0.05
+    caught = re.search(r"demo: y-axis jammed \(24.75 N\*m\) at \S+: caught (\d+\.\d+) s later on the frames' clock",
+                       out.stdout)
+    # frame time, not wall clock: a jam from step time s first shows in the step at s + T, and raise_count
+    # = 10 failing steps of T = 1 ms take until s + 10 ms at the earliest
+    assert caught and 0.010 <= float(caught.group(1)) < 0.05
     assert "RAISE x-axis" not in out.stderr and "RAISE z-axis" not in out.stderr
     assert re.search(r"summary: bus dcdiag-demo \(virtual\) up; 3 drives; \d+ steps judged", out.stdout)
 

@@ -34,8 +34,7 @@ def judge(profiles, drives, steps, seed=7):
         for t, can_id, data, extended in frames:
             live.sender.send(can.Message(timestamp=source.t0 + t, arbitration_id=can_id, data=data,
                                          is_extended_id=extended))
-        live.wait_received(len(frames))
-        time.sleep(0.05)
+        live.wait_settled(len(frames))
         live.stop()
         alarms = [DB.decode_message(m.arbitration_id, m.data) for m in live.captured(0x0FE)]
     return events, alarms, live.daemon, source

@@ -96,8 +96,10 @@ def test_event_refuses_a_timestamp_that_is_not_iso_utc(stamp):
         HistoryRecord(stamp, "x", 1, "k", RAISE, 1.0, "m")
 
 
-def test_event_accepts_plus_zero_offset_as_utc():
-    HistoryRecord("2024-05-01T12:00:00+00:00", "x", 1, "k", RAISE, 1.0, "m")
+def test_event_accepts_plus_zero_offset_as_utc_and_reads_it_back():
+    record = HistoryRecord("2024-05-01T12:00:00+00:00", "x", 1, "k", RAISE, 1.0, "m")
+    assert json.loads(record.to_json())["timestamp"] == "2024-05-01T12:00:00+00:00"  # kept as written
+    assert HistoryRecord.from_dict(json.loads(record.to_json())) == record
 
 
 @pytest.mark.parametrize("field,value", [("action", "raised"), ("node_id", -1), ("node_id", True)])

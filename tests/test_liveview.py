@@ -317,5 +317,16 @@ def test_live_view_redraws_at_most_max_fps_and_draws_the_last_update_on_stop():
     assert "second-bus" not in text
 
 
-def test_live_view_stop_without_start_is_harmless():
-    LiveView(Console(file=io.StringIO())).stop()
+def test_live_view_stop_without_start_draws_nothing_and_a_second_stop_nothing_more():
+    out = io.StringIO()
+    view = LiveView(Console(file=out, force_terminal=True, width=120, height=40, color_system=None),
+                    max_fps=4, clock=FakeClock())
+    view.stop()
+    assert out.getvalue() == "" and not view.started
+    view.start()
+    view.update(snapshot(EIGHT, bus="first-bus"))
+    view.stop()
+    drawn = out.getvalue()
+    assert "first-bus" in drawn and not view.started
+    view.stop()
+    assert out.getvalue() == drawn

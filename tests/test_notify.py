@@ -231,14 +231,6 @@ def test_ping_resumes_as_soon_as_healthy_again(listener):
     assert len(listener.messages()) == 4
 
 
-def test_time_until_due_caps_the_loop_wait(listener):
-    pacer = pacer_for(listener, WATCHDOG_USEC="10000000")
-    assert pacer.time_until_due(100.0) == 0.0
-    pacer.maybe_ping(100.0, healthy=True)
-    assert pacer.time_until_due(101.5) == pytest.approx(3.5)
-    assert pacer.time_until_due(107.0) == 0.0
-
-
 def test_watchdog_pid_of_another_process_disables_the_pacer(listener):
     other = os.getpid() + 1
     pacer = pacer_for(listener, WATCHDOG_USEC="10000000", WATCHDOG_PID=str(other))
@@ -268,7 +260,6 @@ def test_missing_or_invalid_watchdog_usec_disables_the_pacer(listener, value):
     pacer = pacer_for(listener, **extra)
     assert not pacer.enabled
     assert pacer.interval is None and pacer.timeout is None
-    assert pacer.time_until_due(0.0) is None
     assert pacer.maybe_ping(0.0, healthy=True) is False
     assert listener.messages() == []
 

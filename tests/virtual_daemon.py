@@ -14,10 +14,28 @@ from dataclasses import dataclass
 import can
 
 from dcdiag_daemon.bus import filters_for
-from dcdiag_daemon.daemon import Daemon, DaemonOptions
+from dcdiag_daemon.daemon import Daemon, DaemonOptions, Hooks
 from dcdiag_daemon.pipeline import Pipeline
 
 _channels = itertools.count()
+
+
+class Settling:
+    """The daemon's tick hook: set once every frame asked for is handled and no alarm waits to be sent.
+
+    The loop ticks after it has handled a frame and flushed the alarms, so from then on everything
+    the frames caused is on the bus: a condition to wait on, instead of a sleep.
+    """
+
+    def __init__(self):
+        self.frames: int | None = None
+        self.done = threading.Event()
+        self.daemon: Daemon | None = None
+
+    def on_tick(self, now: float, healthy: bool) -> None:
+        engine = self.daemon.engine
+        if self.frames is not None and engine.pipeline.counts.received >= self.frames and engine.alarms.backlog == 0:
+            self.done.set()
 
 
 @dataclass
@@ -26,6 +44,7 @@ class LiveDaemon:
     sender: can.BusABC  # keeps the timestamps it is given
     capture: can.BusABC
     thread: threading.Thread
+    settling: Settling
 
     def stop(self) -> None:
         """Stop the daemon and wait for its loop to end (it closes its bus)."""
@@ -37,6 +56,14 @@ class LiveDaemon:
         deadline = time.monotonic() + timeout
         while self.daemon.engine.pipeline.counts.received < count and time.monotonic() < deadline:
             time.sleep(0.02)
+        assert self.daemon.engine.pipeline.counts.received == count
+
+    def wait_settled(self, count: int, timeout: float = 120.0) -> None:
+        """Until the daemon has handled ``count`` frames and sent every alarm they caused."""
+        self.settling.done.clear()
+        self.settling.frames = count
+        assert self.settling.done.wait(timeout), \
+            f"{self.daemon.engine.pipeline.counts.received} of {count} frames handled"
         assert self.daemon.engine.pipeline.counts.received == count
 
     def captured(self, can_id: int) -> list[can.Message]:
@@ -57,8 +84,10 @@ def live_daemon(profiles, options: DaemonOptions | None = None, filtered: bool =
     def open_bus(ids):
         return can.Bus(channel, interface="virtual", can_filters=filters_for(ids) if filtered else None)
 
+    settling = Settling()
     daemon = Daemon(open_bus, Pipeline(profiles, time.time()), channel, None, options or DaemonOptions(node_id=0x7E),
-                    observers=observers)
+                    hooks=Hooks(on_tick=settling.on_tick), observers=observers)
+    settling.daemon = daemon
     capture = can.Bus(channel, interface="virtual")
     sender = can.Bus(channel, interface="virtual", preserve_timestamps=True)
     thread = threading.Thread(target=daemon.run)
@@ -66,7 +95,7 @@ def live_daemon(profiles, options: DaemonOptions | None = None, filtered: bool =
     try:
         while daemon.bus is None:
             time.sleep(0.01)
-        yield LiveDaemon(daemon, sender, capture, thread)
+        yield LiveDaemon(daemon, sender, capture, thread, settling)
     finally:
         daemon.stop_requested.set()
         thread.join()

@@ -345,9 +345,11 @@ def closing_summary(daemon: Daemon, faults_seen, machine: DemoMachine | None) ->
     if machine is not None and machine.fault is not None:
         name, jam = machine.fault
         for started, ended in machine.fault_times():
-            caught = [now for n, e, now in faults_seen if n == name and e.transition is Transition.RAISE
-                      and started <= now <= ended + 0.5]
-            verdict = f"caught {caught[0] - started:.3f} s later" if caught else "not caught"
+            # on the frames' clock (the demo stamps each step with its schedule): the steps it took, not
+            # how late a loaded machine handled them
+            caught = [e.time for n, e, _ in faults_seen if n == name and e.transition is Transition.RAISE
+                      and started <= e.time <= ended + 0.5]
+            verdict = f"caught {caught[0] - started:.3f} s later on the frames' clock" if caught else "not caught"
             lines.append(f"  demo: {name} jammed ({jam.severity:g} N*m) at {clock_text(started)}: {verdict}")
     return lines
 
