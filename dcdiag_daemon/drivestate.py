@@ -8,7 +8,7 @@ without them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from .core.decision import FaultKind, Judgement
 from .core.profile import DriveProfile
@@ -32,6 +32,7 @@ class DriveView:
     incomplete_steps: int
     minimum: float  # the least eq. 19 value since the start (inf before the first), and when (nan before)
     minimum_time: float
+    estimates: dict[str, float] = field(default_factory=dict)  # what the detectors estimate of it, KIND/NAME
 
     @property
     def name(self) -> str:
@@ -64,4 +65,5 @@ def view_of(drive: Drive, index: int) -> DriveView:
         not_evaluated=dict(d.not_evaluated), malformed=dict(drive.malformed),
         incomplete_steps=drive.assembler.incomplete, minimum=d.minimum,
         minimum_time=d.minimum_time,
+        estimates={f"{det.kind.label}/{name}": v for det in d.detectors for name, v in det.estimates().items()},
     )

@@ -54,6 +54,7 @@ class DriveStatus:
     last_fault_time: float | None
     minimum: float = math.nan  # the least eq. 19 value judged since the start
     detectors: dict[str, float] = field(default_factory=dict)  # each detector's statistic of the last step, by kind
+    estimates: dict[str, float] = field(default_factory=dict)  # what the detectors estimate of the drive, KIND/NAME
 
     @property
     def margin(self) -> float:
@@ -165,6 +166,7 @@ def _drive_status(drive: DriveView, history: _DriveHistory) -> DriveStatus:
         spark=tuple(history.spark), last_fault=history.last_fault, last_fault_time=history.last_fault_time,
         minimum=drive.minimum if drive.steps_judged else nan,
         detectors=dict(drive.statistics),
+        estimates=dict(drive.estimates),
     )
 
 
