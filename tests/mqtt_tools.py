@@ -61,7 +61,8 @@ class Broker:
         lines = [f"listener {self.port} 127.0.0.1",
                  f"user {pwd.getpwuid(os.getuid()).pw_name}",  # as root it would switch to 'mosquitto'
                  "persistence true", f"persistence_location {directory}/",
-                 "log_dest stderr", "log_type error", "log_type warning", "max_queued_messages 100000"]
+                 "log_dest stderr", "log_type error", "log_type warning", "max_queued_messages 100000",
+                 "queue_qos0_messages true"]  # a persistent subscriber away gets the QoS 0 data too
         if users:
             passwords = directory / "passwords"
             passwords.write_text("")

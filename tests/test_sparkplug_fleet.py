@@ -75,3 +75,15 @@ def test_raise_historical_event_and_death_as_the_live_view_shows_them():
     Console(file=out, width=120, color_system=None).print(FleetView(
         [(g.name + " (offline)", s) for g, s in fleet.snapshots()]))
     assert "plant/gw1 (offline)  bus can0" in out.getvalue() and "offline" in out.getvalue()
+
+
+def test_the_live_view_shows_the_publishers_counts_only_where_mqtt_is_on():
+    def text(snap):
+        out = io.StringIO()
+        Console(file=out, width=120, color_system=None).print(FleetView([("gw", snap)]))
+        return out.getvalue()
+
+    on = text(snapshot(EIGHT[:1], publisher={"published": 12, "dropped_values": 3, "dropped_queue_full": 1,
+                                             "events_stored": 5, "events_lost": 0, "events_historical": 5}))
+    assert "mqtt 12 published; 4 dropped; 5 events kept while away, 0 lost, 5 sent as historical" in on
+    assert "mqtt" not in text(snapshot(EIGHT[:1]))

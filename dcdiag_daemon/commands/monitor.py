@@ -19,7 +19,7 @@ from ..errors import DcdiagError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK, exit_status
 from ..liveview import FleetView, LiveView
 from ..reporting import one_line
-from ..sparkplug.settings import subscriber_settings
+from ..sparkplug.settings import add_broker_arguments, subscriber_settings
 from ..status_socket import DEFAULT_RUNTIME_DIRECTORY, SOCKET_NAME, default_socket_path, follow
 from ..status import Snapshot, summary_line
 
@@ -44,8 +44,7 @@ def add_subparser(subparsers) -> None:
     fleet.add_argument("--mqtt", metavar="URL", help="follow the Sparkplug B edge nodes at mqtt://HOST[:PORT] "
                        "or mqtts://HOST[:PORT] instead of one daemon's socket")
     fleet.add_argument("--group", metavar="ID", help="only this Sparkplug group (default: every group)")
-    fleet.add_argument("--mqtt-ca", metavar="FILE", help="mqtts: the CA certificate of the broker's")
-    fleet.add_argument("--mqtt-credentials", metavar="FILE", help="user name (first line) and password (second)")
+    add_broker_arguments(fleet)
     parser.set_defaults(run=_do_monitor)
 
 

@@ -41,7 +41,7 @@ from ..pipeline import Pipeline
 from ..profiles import load_profiles
 from ..reporting import LineReporter, one_line, under_journal
 from ..simulated_frames import FrameEncoder, SimulatedDrive, common_step
-from ..sparkplug.settings import DEFAULT_RATE as DEFAULT_MQTT_RATE
+from ..sparkplug.settings import DEFAULT_RATE as DEFAULT_MQTT_RATE, add_broker_arguments
 from ..sparkplug.settings import config_path as mqtt_config_path, resolve as resolve_mqtt
 from ..status import clock_text, summary_line
 from ..status_socket import StatusServer, StatusSocketError, default_socket_path
@@ -101,9 +101,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     mqtt.add_argument("--mqtt-rate", type=float, metavar="HZ",
                       help=f"value updates (DDATA) per drive and second at most; raises and clears go at once "
                       f"(default {DEFAULT_MQTT_RATE:g})")
-    mqtt.add_argument("--mqtt-ca", metavar="FILE", help="mqtts: the CA certificate of the broker's (default: the system's)")
-    mqtt.add_argument("--mqtt-credentials", metavar="FILE",
-                      help="the broker's user name (first line) and password (second line)")
+    add_broker_arguments(mqtt)
     daemon.add_argument("--demo", action="store_true",
                         help="judge a simulated three-axis machine on python-can's virtual bus (one axis jams); "
                         f"without a terminal and --duration it runs {DEMO_DURATION:g} s")

@@ -10,16 +10,20 @@ the NDEATH of its own bdSeq as its will:
 - connected: NBIRTH (bdSeq, ``Node Control/Rebirth``, the node's metrics),
   a DBIRTH per drive with every metric and its type, then DDATA of what
   changed, at most ``rate`` a second per drive; a raise or clear goes at
-  once (QoS 1), stamped with the time it happened; a silent drive
+  once, stamped with the time it happened; a silent drive
   ("no data") gets DDEATH, and DBIRTH when it speaks again; an NCMD
   ``Node Control/Rebirth`` repeats the births; nothing else is accepted
   (no DCMD is subscribed, any other NCMD metric is counted and ignored).
 - broker away, or refusing us: fault events go to a bounded store (the
   oldest dropped and counted when full), and a reconnect follows with
   backoff; on return, after the births, the stored events go out in order,
-  marked historical.  A raise sent but not acknowledged when the link
-  broke goes out again the same way.  Values are not stored: the births
-  make them current.
+  marked historical.  Values are not stored: the births make them current.
+  Every message is QoS 0, as the specification requires of births and
+  data (QoS 1 for the events would also let the broker reorder them
+  against the QoS 0 values, and seq with them): an event sent into a link
+  that is dead but not yet known to be (a cut cable, until the keepalive
+  notices, at most 1.5 x ``KEEPALIVE``) is lost; a broker that stops or
+  restarts closes the link and loses none.
 - the link backed up (a broker that stops reading): values that would be
   sent are counted as dropped, never queued without bound.
 - stop: NDEATH by hand (a clean DISCONNECT sends no will), then DISCONNECT.
@@ -51,7 +55,7 @@ QUEUE_SIZE = 1000  # items between the daemon's loop and the publisher (about 4 
 STORE_SIZE = 10_000  # fault events kept while the broker is away
 BACKOFF = (0.5, 1.0, 2.0, 5.0, 10.0, 30.0)  # s between connection attempts, then 30 s
 CONNACK_TIMEOUT = 10.0  # s from CONNECT to CONNACK before the attempt counts as failed
-KEEPALIVE = 30  # s; paho sends PINGREQ and drops a link that stays silent for 1.5 x this
+KEEPALIVE = 10  # s; paho sends PINGREQ and drops a link that stays silent for 1.5 x this
 SEND_BUFFER = 32 * 1024  # bytes the kernel may hold unsent: a broker that stops reading shows in seconds
 LOOP_WAIT = 0.02  # s the thread waits for the network or for the queue: what "at once" costs
 STOP_FLUSH = 2.0  # s the stop waits for NDEATH to leave
@@ -118,7 +122,6 @@ class EdgeNode:
         self._node_sent: dict[str, Metric] = {}
         self._node_last_data = -1e18
         self._devices: dict[str, _Device] = {}
-        self._unacked: dict[int, _FaultRecord] = {}  # raises and clears at QoS 1 without PUBACK yet
         self._said: str | None = None  # the last connection problem said in the journal
 
     # -- the daemon's side: never blocks -------------------------------------
@@ -208,7 +211,6 @@ class EdgeNode:
         client.on_connect = self._on_connect
         client.on_disconnect = self._on_disconnect
         client.on_message = self._on_message
-        client.on_publish = self._on_publish
         client.on_socket_open = _bound_send_buffer
         self._connect_started = now
         try:
@@ -244,7 +246,7 @@ class EdgeNode:
             self._lost(f"connection lost ({reason})")
 
     def _lost(self, why: str) -> None:
-        """Drop this client; keep what it had not delivered; retry after the next backoff step."""
+        """Drop this client; retry after the next backoff step."""
         client, self._client = self._client, None
         self._connected = False
         if client is not None:
@@ -253,13 +255,6 @@ class EdgeNode:
                 client.disconnect()  # closes the socket; paho's out queue goes with the client
             except Exception as err:  # noqa: BLE001
                 log.debug("closing the MQTT client: %s", err)
-        unacked = [r for _, r in sorted(self._unacked.items())]
-        self._unacked.clear()
-        for record in reversed(unacked):  # ahead of anything stored since: the order they happened in
-            self._store.appendleft(_as_historical(record))
-        while len(self._store) > self._store_size:
-            self._store.popleft()
-            self.counts.events_lost += 1
         for device in self._devices.values():
             device.born = False
         delay = self.backoff[min(self._attempt, len(self.backoff) - 1)]
@@ -360,7 +355,7 @@ class EdgeNode:
         if len(self._store) >= self._store_size:
             self._store.popleft()
             self.counts.events_lost += 1
-        self._store.append(_as_historical(record))
+        self._store.append(replace(record, historical=True))
 
     def _publish_event(self, record: _FaultRecord) -> None:
         device = self._devices.setdefault(record.drive, _Device())
@@ -369,16 +364,11 @@ class EdgeNode:
             return
         metrics = payload.fault_change(record.kind, record.raised, record.value, time=record.time,
                                        historical=record.historical)
-        mid = self._send("DDATA", record.drive, metrics, qos=1)
-        if mid is not None:
-            self._unacked[mid] = record
+        self._send("DDATA", record.drive, metrics, qos=0)
         if record.historical:
             self.counts.events_historical += 1
         else:  # a historical value does not update the live one; the live one is the birth's
             device.sent.update({m.name: Metric(m.name, m.datatype, m.value) for m in metrics})
-
-    def _on_publish(self, client, userdata, mid, reason, properties) -> None:
-        self._unacked.pop(mid, None)
 
     # -- commands ---------------------------------------------------------------
 
@@ -429,7 +419,3 @@ class EdgeNode:
 def _bound_send_buffer(client, userdata, sock) -> None:
     """Keep the kernel's send buffer small: beyond it paho holds the packet and ``want_write()`` says so."""
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
-
-
-def _as_historical(record: _FaultRecord) -> _FaultRecord:
-    return _FaultRecord(record.drive, record.kind, record.raised, record.value, record.time, historical=True)

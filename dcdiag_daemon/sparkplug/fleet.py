@@ -83,8 +83,9 @@ class Fleet:
                 self._event(gateway, 4, "gateway offline (NDEATH)")
             return
         if decoded.seq is not None:
-            if kind != "NBIRTH" and gateway.last_seq is not None:
-                gateway.seq_gaps += (decoded.seq - gateway.last_seq - 1) % payload.SEQ_MODULO
+            ahead = None if gateway.last_seq is None else (decoded.seq - gateway.last_seq) % payload.SEQ_MODULO
+            if kind != "NBIRTH" and ahead is not None and 0 < ahead < payload.SEQ_MODULO // 2:
+                gateway.seq_gaps += ahead - 1  # behind would be a late message, not a gap
             gateway.last_seq = decoded.seq
         if decoded.timestamp is not None:
             gateway.time = decoded.timestamp / 1000.0

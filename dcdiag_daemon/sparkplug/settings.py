@@ -56,6 +56,13 @@ class MqttSettings:
         return f"{'mqtts' if self.tls else 'mqtt'}://{self.host}:{self.port}"
 
 
+def add_broker_arguments(group) -> None:
+    """The flags of the broker's certificate and the credentials, the daemon's and the monitor's alike."""
+    group.add_argument("--mqtt-ca", metavar="FILE", help="mqtts: the CA certificate of the broker's (default: the system's)")
+    group.add_argument("--mqtt-credentials", metavar="FILE",
+                       help="the broker's user name (first line) and password (second line)")
+
+
 def parse_url(url: str, where: str = "--mqtt") -> tuple[str, int, bool]:
     """(host, port, tls) of ``mqtt://HOST[:PORT]`` or ``mqtts://HOST[:PORT]``."""
     try:
