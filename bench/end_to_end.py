@@ -75,13 +75,14 @@ def _messages(frames, t0: float) -> list[can.Message]:
 class _Receiver:
     """The daemon's loop in a thread, or (bare) python-can's ``recv`` with the daemon's filters; its CPU time."""
 
-    def __init__(self, channel: str, profiles, bare: bool, hooks=None, **options):
+    def __init__(self, channel: str, profiles, bare: bool, hooks=None, observers=(), **options):
         def open_bus(ids):
             return can.Bus(channel, interface="virtual", can_filters=filters_for(ids), rx_queue_size=RX_QUEUE)
 
         pipeline = Pipeline(profiles, time.time())
         self.daemon = None if bare else Daemon(open_bus, pipeline, channel, None,
-                                               DaemonOptions(node_id=DEFAULT_NODE_ID, **options), hooks)
+                                               DaemonOptions(node_id=DEFAULT_NODE_ID, **options), hooks,
+                                               observers=observers)
         self.bus = open_bus(pipeline.decoder.filter_ids()) if bare else None
         self.bare_received = 0
         self.cpu_seconds = 0.0
@@ -136,14 +137,14 @@ def _send(sender: can.BusABC, messages, rate: float | None) -> int:
     return dropped
 
 
-def trial(profiles, frames, rate: float | None, bare: bool = False, hooks=None) -> dict:
+def trial(profiles, frames, rate: float | None, bare: bool = False, hooks=None, observers=()) -> dict:
     """One run of ``frames`` at ``rate``: frames/s achieved, dropped, judged; CPU us per frame of each side.
 
-    ``hooks``: the daemon's (bench/mqtt.py hands it an MQTT edge node this way).
+    ``hooks``, ``observers``: the daemon's (bench/mqtt.py hands it an MQTT edge node this way).
     """
     channel = f"bench-e2e-{next(_channels)}"
     sender = can.Bus(channel, interface="virtual", preserve_timestamps=True)
-    receiver = _Receiver(channel, profiles, bare, hooks)
+    receiver = _Receiver(channel, profiles, bare, hooks, observers)
     messages = _messages(frames, time.time() + 0.05)
     try:
         start, sender_cpu = time.perf_counter(), time.thread_time()

@@ -71,11 +71,10 @@ class _TimedEdgeNode(EdgeNode):
 
 
 def _trial(profiles, frames, edge: EdgeNode | None) -> dict:
-    hooks = None
-    if edge is not None:
-        hooks = Hooks(on_snapshot=lambda snap: edge.offer_snapshot(dataclasses.replace(snap, publisher=edge.counts_dict())),
-                      on_fault=lambda drive, event, now: edge.offer_event(drive.profile.name, event))
-    return end_to_end.trial(profiles, frames, None, hooks=hooks)
+    if edge is None:
+        return end_to_end.trial(profiles, frames, None)
+    hooks = Hooks(on_snapshot=lambda snap: edge.offer_snapshot(dataclasses.replace(snap, publisher=edge.counts_dict())))
+    return end_to_end.trial(profiles, frames, None, hooks=hooks, observers=[edge])
 
 
 def per_frame(broker, quick: bool) -> dict:
@@ -159,7 +158,8 @@ def fleet(broker, quick: bool) -> dict:
             for g, edge in enumerate(edges):
                 if k % 4 == 0 and k > 0:
                     transition = Transition.RAISE if faulty else Transition.CLEAR
-                    edge.offer_event("axis-1", FaultEvent(time.time(), FaultKind.UNIDENTIFIABLE, transition, 0.1))
+                    edge.offer_event("axis-1", FaultEvent(time.time(), FaultKind.UNIDENTIFIABLE, transition, 0.1),
+                                     time.time())
                     sent_events += 1
                 edge.offer_snapshot(_snapshot(g, k, faulty))
             k += 1

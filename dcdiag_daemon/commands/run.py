@@ -205,12 +205,12 @@ def run_daemon(args: argparse.Namespace) -> int:
 
     def on_fault(drive, event, now):
         faults_seen.append((drive.name, event, now))
-        if edge is not None:
-            edge.offer_event(drive.name, event)
 
     observers = [Callbacks(on_line=reporter.line if live is None else None, on_fault=on_fault)]
     if history is not None:
         observers.append(HistoryWriter(history))
+    if edge is not None:
+        observers.append(edge)  # a sink of the event engine: raises and clears at once
 
     def reload(now):
         notifier.reloading()

@@ -1,8 +1,8 @@
 """The daemon as a Sparkplug B edge node: its own thread, a bounded queue, a bounded store.
 
 The daemon's loop hands over status snapshots and fault events with
-:meth:`EdgeNode.offer_snapshot` and :meth:`EdgeNode.offer_event`, which
-never block: a full queue drops the item and counts it.  Everything MQTT
+:meth:`EdgeNode.offer_snapshot` and :meth:`EdgeNode.on_fault` (the event
+engine's observer, engine.py), which never block: a full queue drops the item and counts it.  Everything MQTT
 happens in the publisher's thread, with paho-mqtt's client driven by hand
 (``loop()``), one fresh client per connection, so that each CONNECT carries
 the NDEATH of its own bdSeq as its will:
@@ -44,6 +44,8 @@ import paho.mqtt.client as mqtt
 
 from ..core.decision import FaultKind, Transition
 from ..core.diagnosis import FaultEvent
+from ..drivestate import DriveView
+from ..engine import Observer
 from ..status import DriveStatus, Snapshot
 from . import payload
 from .payload import BDSEQ, REBIRTH, SEQ_MODULO, Metric, milliseconds
@@ -94,8 +96,12 @@ class _Device:
     pending: list[_FaultRecord] = field(default_factory=list)  # events waiting for its DBIRTH
 
 
-class EdgeNode:
-    """Publishes the daemon's snapshots and fault events to one broker, in its own thread."""
+class EdgeNode(Observer):
+    """Publishes the daemon's snapshots and fault events to one broker, in its own thread.
+
+    An observer of the event engine for the fault events; the snapshots come from the daemon's
+    ``on_snapshot`` hook, a few a second.
+    """
 
     def __init__(self, settings: MqttSettings, version: str, *, queue_size: int = QUEUE_SIZE,
                  store_size: int = STORE_SIZE, backoff: tuple[float, ...] = BACKOFF,
@@ -129,9 +135,14 @@ class EdgeNode:
     def offer_snapshot(self, snapshot: Snapshot) -> None:
         self._offer(("snapshot", snapshot))
 
-    def offer_event(self, drive: str, event: FaultEvent) -> None:
+    def offer_event(self, drive: str, event: FaultEvent, now: float) -> None:
+        """A raise or clear of ``drive`` at ``now`` (wall clock)."""
         self._offer(("event", _FaultRecord(drive, event.kind, event.transition is Transition.RAISE,
-                                           event.value, self.clock())))
+                                           event.value, now)))
+
+    def on_fault(self, drive: DriveView, event: FaultEvent, now: float) -> None:
+        """The event engine's sink (engine.Observer): every raise and clear, handed over without waiting."""
+        self.offer_event(drive.name, event, now)
 
     def _offer(self, item) -> None:
         try:
