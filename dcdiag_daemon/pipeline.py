@@ -14,6 +14,7 @@ from typing import Final
 
 from .codec import SYNC_ID, FrameDecoder, MalformedFrame, Payload, Route, route_key
 from .core.assembly import Part, StepAssembler
+from .core.decision import FaultKind
 from .core.diagnosis import DEFAULT_STARTUP_GRACE, DriveDiagnosis, FaultEvent
 from .core.profile import DriveProfile
 
@@ -43,10 +44,31 @@ class FrameCounts:
 
 class Pipeline:
     def __init__(self, profiles: Sequence[DriveProfile], start_time: float,
-                 startup_grace: float = DEFAULT_STARTUP_GRACE):
+                 startup_grace: float = DEFAULT_STARTUP_GRACE, previous: "Pipeline | None" = None):
+        """``previous``: the pipeline these profiles replace (a reload).
+
+        A drive whose profile is unchanged keeps its state (its window, its
+        faults); one changed keeps its active faults, carried over; the
+        frame counts carry on.  The drives of ``previous``
+        that are no more (by name and node id) go to ``to_clear`` with their active faults, and of
+        those changed the faults they no longer judge: those are to be cleared.
+        """
         self.decoder = FrameDecoder(profiles)  # refuses a profile without a frame layout
-        self.drives = [self._drive(p, start_time, startup_grace) for p in profiles]
-        self.counts = FrameCounts()
+        old = {(d.profile.name, d.profile.node_id): d for d in previous.drives} if previous is not None else {}
+        self.drives = []
+        self.to_clear: list[tuple[Drive, FaultKind]] = []  # (a drive of previous, a fault of it)
+        for p in profiles:
+            before = old.pop((p.name, p.node_id), None)
+            if before is not None and before.profile == p:
+                self.drives.append(before)
+                continue
+            drive = self._drive(p, start_time, startup_grace)
+            if before is not None:
+                self.to_clear += [(before, kind) for kind in before.diagnosis.active
+                                  if not drive.diagnosis.carry_over(kind)]
+            self.drives.append(drive)
+        self.to_clear += [(d, kind) for d in old.values() for kind in d.diagnosis.active]
+        self.counts = previous.counts if previous is not None else FrameCounts()
         # per frame id, its route and, per drive it feeds (in the drives' order), that drive's part of the frame
         self._routes = {key: (route, self._deliveries(route)) for key, route in self.decoder.routes.items()}
         self._sync_assemblers = [self.drives[i].assembler for i in self.decoder.sync_drives]

@@ -1,6 +1,7 @@
 """Bad input through the pipeline: counted per drive and kind, never a crash or an alarm."""
 
 import struct
+from dataclasses import replace
 
 import cantools
 import pytest
@@ -132,3 +133,48 @@ def test_interrupt_breaks_continuity(pipeline):
 def test_a_remote_sync_is_counted_as_remote(pipeline):
     pipeline.on_frame(0x080, b"", 0.0, is_remote=True)
     assert pipeline.counts.remote == 1 and pipeline.counts.unknown == 0
+
+
+# -- state carried over a restart or a reload (issue 14 item 2) -------------------------------
+
+
+def test_a_fault_carried_over_is_active_without_a_raise_and_clears_after_clear_count_good_steps():
+    pipeline = Pipeline(load_profiles([DRIVES]), start_time=0.0)
+    x = pipeline.drives[0].diagnosis
+    assert x.carry_over(FaultKind.UNIDENTIFIABLE) and x.active == [FaultKind.UNIDENTIFIABLE]
+    assert x.carried_over == {FaultKind.UNIDENTIFIABLE}
+    # x-axis.yaml: decision clear_count 200 (the default); the first judged step ends "carried over"
+    assert play(pipeline, 1, speed=100.0, planned=100.5) == [] and x.carried_over == set()
+    assert play(pipeline, 198, speed=100.0, planned=100.5, t0=0.001) == []
+    ((drive, event),) = play(pipeline, 1, speed=100.0, planned=100.5, t0=0.199)
+    assert (drive.profile.name, event.kind, event.transition) == ("x-axis", FaultKind.UNIDENTIFIABLE, Transition.CLEAR)
+
+
+def test_a_carried_over_fault_that_fails_again_is_confirmed_without_a_second_raise():
+    pipeline = Pipeline(load_profiles([DRIVES]), start_time=0.0)
+    x = pipeline.drives[0].diagnosis
+    x.carry_over(FaultKind.UNIDENTIFIABLE)
+    assert play(pipeline, 50, speed=0.0, planned=100.0) == []  # stalled: it fails every step
+    assert x.active == [FaultKind.UNIDENTIFIABLE] and x.carried_over == set()
+
+
+def test_no_data_carried_over_clears_with_the_first_step():
+    pipeline = Pipeline(load_profiles([DRIVES]), start_time=0.0)
+    assert pipeline.drives[0].diagnosis.carry_over(FaultKind.NO_DATA)
+    ((drive, event),) = play(pipeline, 1, speed=100.0, planned=100.5)
+    assert (event.kind, event.transition) == (FaultKind.NO_DATA, Transition.CLEAR)
+
+
+def test_a_reload_keeps_unchanged_drives_carries_over_changed_ones_and_clears_removed_ones():
+    profiles = load_profiles([DRIVES])
+    old = Pipeline(profiles, start_time=0.0)
+    play(old, 10, speed=0.0, planned=100.0)  # x-axis stalls: unidentifiable raised
+    old.drives[1].diagnosis.carry_over(FaultKind.NO_DATA)  # y-axis silent
+    old.drives[2].diagnosis.carry_over(FaultKind.LIMIT_EXCEEDED)  # z-axis over a limit
+    x, y, z = profiles
+    new = Pipeline([x, replace(y, gamma=y.gamma / 2)], start_time=1.0, previous=old)
+    assert new.drives[0] is old.drives[0]  # unchanged: the same state, no second raise
+    assert new.drives[1] is not old.drives[1] and new.drives[1].diagnosis.active == [FaultKind.NO_DATA]
+    assert new.drives[1].diagnosis.carried_over == {FaultKind.NO_DATA}
+    assert [(d.profile.name, kind) for d, kind in new.to_clear] == [("z-axis", FaultKind.LIMIT_EXCEEDED)]
+    assert new.counts is old.counts  # the frames/s after a reload go on from the same count

@@ -50,6 +50,8 @@ class DriveDiagnosis:
         self.not_evaluated: Counter[str] = Counter()
         self.minimum = math.inf  # the least eq. 19 value judged so far, and when
         self.minimum_time = math.nan
+        # faults active before a restart or a reload, active again without a raise, not judged since
+        self.carried_over: set[FaultKind] = set()
 
     @property
     def active(self) -> list[FaultKind]:
@@ -66,11 +68,30 @@ class DriveDiagnosis:
         """The bus is up (opened, or back after it was down) at ``now``: silence counts from here."""
         self.last_seen = max(self.last_seen, now)
 
+    def carry_over(self, kind: FaultKind) -> bool:
+        """A fault active before a restart or reload: active again, without a raise, until judged again.
+
+        The drive's next judgement of that kind then clears it (after
+        ``clear_count`` good steps, as any fault) or confirms it.  False where
+        no detector of this drive raises that kind.
+        """
+        if kind == FaultKind.NO_DATA:
+            self.silent = True
+        else:
+            debouncers = [b for d, b in zip(self.detectors, self.debouncers) if d.kind == kind]
+            if not debouncers:
+                return False
+            for debouncer in debouncers:
+                debouncer.active = True
+        self.carried_over.add(kind)
+        return True
+
     def observe(self, sample: Sample) -> list[FaultEvent]:
         events = []
         self.last_seen = sample.time
         if self.silent:
             self.silent = False
+            self.carried_over.discard(FaultKind.NO_DATA)
             events.append(FaultEvent(sample.time, FaultKind.NO_DATA, Transition.CLEAR, math.nan))
         estimator = self.estimator
         if not sample.continuous:
@@ -85,6 +106,8 @@ class DriveDiagnosis:
         judgements, debouncers = self.last_judgements, self.debouncers
         for i, detector in enumerate(self.detectors):
             judgement = judgements[i] = detector.judge(sample)
+            if self.carried_over and judgement.passed is not None:
+                self.carried_over.discard(detector.kind)  # judged again: cleared in time, or confirmed now
             transition = debouncers[i].update(judgement)
             if transition is not None:  # a raise comes on a failing step: its value decided it
                 events.append(FaultEvent(sample.time, detector.kind, transition, judgement.value))
