@@ -94,3 +94,15 @@ def test_bad_fault_spec_and_unknown_drive_are_errors(tmp_path):
         out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "simulate", X_AXIS, "--duration", "1",
                               "--fault", spec, "--output", str(tmp_path / "x.log")], capture_output=True, text=True)
         assert out.returncode == 64 and message in out.stderr
+
+
+def test_a_denormal_inertia_is_refused_before_a_healthy_log_is_judged(logs, tmp_path):
+    # issue 14 item 6: J 1e-320 was accepted, and the healthy log then raised "unidentifiable"
+    profile = tmp_path / "x-axis.yaml"
+    shutil.copy(DRIVES / "dcdiag.dbc", tmp_path / "dcdiag.dbc")
+    text = (DRIVES / "x-axis.yaml").read_text()
+    profile.write_text(re.sub(r"(?m)^(\s*J:).*$", r"\1 1e-320", text, count=1))
+    out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "replay", str(logs[".log"][0]),
+                          "--profiles", str(profile)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 78, out.stdout + out.stderr
+    assert "motor.J" in out.stderr and "unidentifiable" not in out.stdout + out.stderr
