@@ -55,7 +55,7 @@ class Pipeline:
         """
         self.decoder = FrameDecoder(profiles)  # refuses a profile without a frame layout
         old = {(d.profile.name, d.profile.node_id): d for d in previous.drives} if previous is not None else {}
-        self.drives = []
+        self.drives: list[Drive] = []
         self.to_clear: list[tuple[Drive, FaultKind]] = []  # (a drive of previous, a fault of it)
         for p in profiles:
             before = old.pop((p.name, p.node_id), None)
@@ -68,7 +68,7 @@ class Pipeline:
                                   if not drive.diagnosis.carry_over(kind)]
             self.drives.append(drive)
         self.to_clear += [(d, kind) for d in old.values() for kind in d.diagnosis.active]
-        self.counts = previous.counts if previous is not None else FrameCounts()
+        self.counts: FrameCounts = previous.counts if previous is not None else FrameCounts()
         # per frame id, its route and, per drive it feeds (in the drives' order), that drive's part of the frame
         self._routes = {key: (route, self._deliveries(route)) for key, route in self.decoder.routes.items()}
         self._sync_assemblers = [self.drives[i].assembler for i in self.decoder.sync_drives]
