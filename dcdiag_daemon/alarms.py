@@ -66,6 +66,10 @@ class AlarmSender:
         self._counter = 0
         self._logged_error = False
 
+    def carry_over(self, drive_id: int, kind: FaultKind, metric: float, now: float) -> None:
+        """A fault active before a restart: repeated from now on as if raised here, so that its clear goes out too."""
+        self._active[(drive_id, kind)] = [metric, now]
+
     def submit(self, drive_id: int, event: FaultEvent, now: float) -> None:
         """Queue the frame of a raise or clear and send what the budget allows."""
         key = (drive_id, event.kind)

@@ -22,14 +22,17 @@ import can
 from .alarms import AlarmSender
 from .bus import filters_for, transmitter
 from .engine import Engine, Observer
+from .logclock import LogClock
 from .errors import BusUnavailable
 from .pipeline import Pipeline
+from .reloader import Reloader, why as reason
 from .status import summary_line
 
 log = logging.getLogger(__name__)
 
 POLL = 0.02  # s: the longest the loop blocks in recv, so periodic work and signals stay prompt
 SAMPLE = 0.25  # s between status samples (sparklines, rates)
+WALL_STEP = 0.1  # s the wall clock may move against the monotonic one before it counts as stepped
 
 
 def _no_bus(can_id: int, data: bytes) -> None:
@@ -54,27 +57,43 @@ class Hooks:
     on_snapshot: Callable = lambda snapshot: None  # live view, monitor socket, sd_notify STATUS
     on_ready: Callable = lambda: None
     on_tick: Callable = lambda now, healthy: None  # watchdog
-    reload: Callable | None = None  # reload(now) -> a new Pipeline, or raises ProfileError
+    reload: Callable | None = None  # reload() -> the profiles to judge now, or raises; run off the loop (reloader.py)
+    on_reloaded: Callable = lambda: None  # a reload is over, done or failed (sd_notify READY=1)
+
+
+def steady_clock(wall: Callable[[], float] = time.time) -> Callable[[], float]:
+    """The monotonic clock, reading what ``wall`` read when it was made: it never steps."""
+    offset = wall() - time.monotonic()
+    return lambda: time.monotonic() + offset
 
 
 class Daemon:
     def __init__(self, open_bus: Callable[[list], can.BusABC], pipeline: Pipeline, bus_name: str,
                  bitrate: int | None, options: DaemonOptions, hooks: Hooks | None = None,
-                 clock: Callable[[], float] = time.time, link_up: Callable[[], bool | None] = lambda: None,
-                 observers: Iterable[Observer] = ()):
+                 clock: Callable[[], float] | None = None, link_up: Callable[[], bool | None] = lambda: None,
+                 observers: Iterable[Observer] = (), wall: Callable[[], float] = time.time):
         """``link_up()`` tells whether the interface is up where the OS can say (SocketCAN), else None.
 
         ``observers`` hear every line and fault event (the terminal, the history).
+
+        ``clock`` times every period, timeout and rate (default: ``steady_clock``, which no
+        step of the wall clock moves); ``wall`` is only for what is recorded or shown, and
+        the clock the frames are stamped on (the kernel's SocketCAN stamps, python-can's).
         """
         self.open_bus = open_bus
         self.link_up = link_up
         self.options = options
         self.hooks = hooks or Hooks()
-        self.clock = clock
+        self.clock = clock = clock or steady_clock(wall)
+        self.wall = wall
         now = clock()
         sender = AlarmSender(None, options.node_id, max_rate=options.max_alarm_rate,
                              repeat_interval=options.alarm_repeat, clock=clock)
-        self.engine = Engine(pipeline, sender, bus_name, bitrate, now, observers)
+        self.engine = Engine(pipeline, sender, bus_name, bitrate, now, observers, wall=lambda now: wall())
+        self.log_clock = LogClock()
+        self._wall_offset = now - wall()
+        self.reloader = Reloader(self.hooks.reload) if self.hooks.reload is not None else None
+        self._reload_again = False  # asked while one ran: the files may have changed since it read them
         self.bus: can.BusABC | None = None
         self.stop_requested = threading.Event()
         self.reload_requested = threading.Event()
@@ -110,15 +129,34 @@ class Daemon:
             return
         # Silence is judged on the frames' own clock: a backlog in our queue must
         # not look like a drive that stopped talking.
+        now = self.clock()
+        log_clock = self.log_clock
         if msg is None:
             # the queue is drained: the bus is quiet up to now
-            self._heard_until = max(self._heard_until, self.clock())
+            self._heard_until = max(self._heard_until, now + log_clock.offset)
+            if not log_clock.holding:
+                log_clock.advance(self._heard_until)
             return
-        self._heard_until = max(self._heard_until, msg.timestamp)
-        now = self.clock()
         if self.engine.status.bus_state != "up":
             self._bus_up(now)
-        self.engine.on_frame(msg.timestamp, msg.arbitration_id, msg.data, msg.is_extended_id,
+        # The frames' stamps moved onto the daemon's clock by the wall clock's offset from it, kept
+        # as it is but for a step (then a frame stamped before the step and read after it is an
+        # outlier, which the log clock ignores): a steady offset keeps the frames' own spacing.
+        offset = now - self.wall()
+        if abs(offset - self._wall_offset) > WALL_STEP:
+            self._wall_offset = offset
+        t = log_clock.stamp(msg.timestamp + self._wall_offset, msg)
+        if t == t:
+            self._frame(t, msg, now)
+        if log_clock.ready:
+            for t, held in log_clock.ready:
+                self._frame(t, held, now)
+            log_clock.ready.clear()
+
+    def _frame(self, t: float, msg: can.Message, now: float) -> None:
+        if t > self._heard_until:
+            self._heard_until = t
+        self.engine.on_frame(t, msg.arbitration_id, msg.data, msg.is_extended_id,
                              msg.is_remote_frame, msg.is_error_frame, now)
 
     def _periodic(self, now: float) -> None:
@@ -129,7 +167,9 @@ class Daemon:
         try:
             if self.reload_requested.is_set():
                 self.reload_requested.clear()
-                self._reload(now)
+                self._start_reload(now)
+            if self.reloader is not None and self.reloader.running:
+                self._finish_reload(now)
             if now >= self._next_sample:
                 self._next_sample = now + SAMPLE
                 if self.engine.status.bus_state == "down" and self.link_up():
@@ -206,15 +246,31 @@ class Daemon:
 
     # -- reload ------------------------------------------------------------
 
-    def _reload(self, now: float) -> None:
-        if self.hooks.reload is None:
+    def _start_reload(self, now: float) -> None:
+        if self.reloader is not None and not self.reloader.start(now):
+            self._reload_again = True
+
+    def _finish_reload(self, now: float) -> None:
+        """Take a finished reload: the profiles were loaded in the reloader's thread, the state moves here."""
+        answer = self.reloader.poll(now)
+        if answer is None:
             return
-        try:
-            pipeline = self.hooks.reload(now)
-        except Exception as err:  # noqa: BLE001 - a failed reload keeps the old profiles running
-            self.engine.line(now, 3, f"RELOAD failed, old profiles kept: {err}")
+        self._take_reload(*answer, now)
+        self.hooks.on_reloaded()
+        if self._reload_again:
+            self._reload_again = False
+            self._start_reload(now)
+
+    def _take_reload(self, profiles, why: str | None, now: float) -> None:
+        if why is None:
+            try:
+                pipeline = Pipeline(profiles, now, previous=self.engine.pipeline)
+            except Exception as err:  # noqa: BLE001 - a failed reload keeps the old profiles running
+                why = reason(err)
+        if why is not None:
+            self.engine.line(now, 3, f"RELOAD failed, old profiles kept: {why}")
             return
-        self.engine.replace_pipeline(pipeline)
+        self.engine.replace_pipeline(pipeline, now)
         if self.bus is not None:
             self.bus.set_filters(filters_for(pipeline.decoder.filter_ids()))
         self.engine.line(now, 5, f"RELOAD done: judging {len(pipeline.drives)} drives")

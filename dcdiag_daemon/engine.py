@@ -62,7 +62,11 @@ class HistoryWriter(Observer):
 
 class Engine:
     def __init__(self, pipeline: Pipeline, alarms: AlarmSender, bus: str, bitrate: int | None, now: float,
-                 observers: Iterable[Observer] = ()):
+                 observers: Iterable[Observer] = (), wall: Callable[[float], float] = lambda now: now):
+        """``wall(now)``: the wall-clock time of the engine's ``now``, for what is recorded or shown
+        (lines, the history, the status's time).  Live, ``now`` is a monotonic clock, which no
+        step of the wall clock moves; in a replay both are the log's time."""
+        self.wall = wall
         self.pipeline = pipeline
         self.alarms = alarms
         self.observers = list(observers)
@@ -123,16 +127,46 @@ class Engine:
         """The bus was down or gone: no step is assembled across the gap."""
         self.pipeline.interrupt()
 
-    def replace_pipeline(self, pipeline: Pipeline) -> None:
-        """New profiles (a reload); alarms, status and events carry on."""
+    def replace_pipeline(self, pipeline: Pipeline, now: float) -> None:
+        """New profiles (a reload, ``Pipeline(previous=)``); alarms, status and events carry on.
+
+        The faults of drives it removed, or that no longer judge them, are cleared on the bus and
+        in the history first: nothing else would ever clear them, and their alarms would repeat.
+        """
+        gone = [(drive, FaultEvent(now, kind, Transition.CLEAR, math.nan)) for drive, kind in pipeline.to_clear]
+        if gone:
+            self._emit(gone, now)  # with the old pipeline, which still holds these drives
         self.pipeline = pipeline
         self.status.replace_drives(len(pipeline.drives))
+
+    def restore(self, records: Iterable[HistoryRecord], now: float) -> list[HistoryRecord]:
+        """Carry over the faults a history held active (a restart, even after kill -9).
+
+        Each is active again without a raise, and its alarm repeats, until the drive is judged
+        again: then cleared on the bus and in the history, or confirmed.  Returns the records
+        of drives (name and node id) or faults these profiles no longer have: the caller clears them.
+        """
+        drives = {(d.profile.name, d.profile.node_id): d for d in self.pipeline.drives}
+        kinds = {kind.label: kind for kind in FaultKind}
+        unknown = []
+        for record in records:
+            drive = drives.get((record.drive, record.node_id))
+            kind = kinds.get(record.fault)
+            if drive is None or kind is None or not drive.diagnosis.carry_over(kind):
+                unknown.append(record)
+                continue
+            metric = record.metric if record.metric is not None else math.nan
+            self.alarms.carry_over(record.node_id, kind, metric, now)
+            self.line(now, 4, f"CARRIED OVER {record.drive} (node {record.node_id}) {record.fault}: "
+                      f"raised {record.timestamp}, active until judged again")
+        return unknown
 
     # -- out -----------------------------------------------------------------
 
     def line(self, now: float, priority: int, text: str, keep: bool = True) -> None:
         """An operator line (syslog ``priority``) told to the observers; an event kept in the status if ``keep``."""
-        line = self.status.add_event(now, priority, text) if keep else EventLine(now, priority, text)
+        wall = self.wall(now)
+        line = self.status.add_event(wall, priority, text) if keep else EventLine(wall, priority, text)
         for observer in self.observers:
             observer.on_line(line)
 
@@ -140,7 +174,8 @@ class Engine:
         return tuple(view_of(d, i) for i, d in enumerate(self.pipeline.drives))
 
     def snapshot(self, now: float) -> Snapshot:
-        return self.status.snapshot(now, asdict(self.pipeline.counts), self.drives(), asdict(self.alarms.counts))
+        return self.status.snapshot(self.wall(now), asdict(self.pipeline.counts), self.drives(),
+                                    asdict(self.alarms.counts))
 
     def sample(self, now: float) -> None:
         """A status sample (sparklines, rates), a few times a second."""
@@ -185,10 +220,11 @@ class Engine:
             try:
                 self.alarms.submit(drive.profile.node_id, event, now)
                 view = view_of(drive, drives.index(drive))
-                line = self.status.fault_event(view, event, now)
+                wall = self.wall(now)
+                line = self.status.fault_event(view, event, wall)
                 for observer in self.observers:
                     observer.on_line(line)
-                    observer.on_fault(view, event, now)
+                    observer.on_fault(view, event, wall)
             except Exception as err:  # noqa: BLE001
                 self.caught("reporting a fault", err, f"{drive.profile.name} {event}", now)
 

@@ -72,6 +72,17 @@ class LogClock:
         self._held_last = t
         return math.nan
 
+    @property
+    def holding(self) -> bool:
+        """Whether frames are held, waiting for the next ones to decide their time."""
+        return bool(self._held)
+
+    def advance(self, t: float) -> None:
+        """Live, the bus was quiet up to ``t`` (its receive queue drained): frames after a silence
+        are on time, not a leap.  Nothing held is decided by it."""
+        if t > self.now or self.now != self.now:
+            self.now = t
+
     def release(self) -> None:
         """The end of the frames: what is still held is decided as outliers (too few to confirm a leap)."""
         self._outliers_released()

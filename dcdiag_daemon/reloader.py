@@ -15,13 +15,14 @@ from collections.abc import Callable
 from typing import Any
 
 from .errors import DcdiagError
+from .reporting import one_line
 
 RELOAD_TIMEOUT = 10.0  # s a reload may take before it is given up
 
 
-def one_line(err: BaseException) -> str:
+def why(err: BaseException) -> str:
     """Why, in one line: our own errors' message; any other error's kind too (its message may be empty)."""
-    text = " ".join(str(err).split())
+    text = one_line(str(err))
     if isinstance(err, DcdiagError) and text:
         return text
     return f"{type(err).__name__}: {text}" if text else type(err).__name__
@@ -64,7 +65,7 @@ class Reloader:
             return None, f"loading took longer than {self.timeout:g} s"
         self._thread = None
         if self._error is not None:
-            return None, one_line(self._error)
+            return None, why(self._error)
         return self._result, None
 
     def _run(self) -> None:

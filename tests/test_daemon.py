@@ -91,7 +91,7 @@ def make_daemon(scripts, listen_only=False, send_error=None, profiles=("x-axis.y
     pipeline = Pipeline(load_profiles([DRIVES / p for p in profiles]), clock())
     daemon = Daemon(open_bus, pipeline, "test", None,
                     DaemonOptions(node_id=0x7E, listen_only=listen_only, backoff=(0.0,)),
-                    clock=clock, observers=[Callbacks(on_line=lambda line: lines.append(line.text))])
+                    clock=clock, wall=clock, observers=[Callbacks(on_line=lambda line: lines.append(line.text))])
     ref[0] = daemon
     return daemon, lines, buses, clock
 

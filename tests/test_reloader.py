@@ -3,7 +3,7 @@
 import threading
 
 from dcdiag_daemon.errors import ProfileError
-from dcdiag_daemon.reloader import Reloader, one_line
+from dcdiag_daemon.reloader import Reloader, why
 
 
 def wait_answer(reloader, now=0.0):
@@ -49,6 +49,6 @@ def test_a_failed_load_says_why_in_one_line():
     reloader = Reloader(bomb)
     reloader.start(0.0)
     assert wait_answer(reloader) == (None, "RecursionError")
-    assert one_line(ProfileError("/etc/dcdiag/x.yaml", "motor.J", "must be\na normal number")) == \
-        "/etc/dcdiag/x.yaml: motor.J: must be a normal number"
-    assert one_line(KeyError("frames")) == "KeyError: 'frames'"
+    assert why(ProfileError("/etc/dcdiag/x.yaml", "motor.J", "must be\na normal number")) == \
+        "/etc/dcdiag/x.yaml: motor.J: must be; a normal number"
+    assert why(KeyError("frames")) == "KeyError: 'frames'"

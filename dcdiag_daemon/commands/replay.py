@@ -29,6 +29,7 @@ from . import LOG_CHANNEL, check_log_suffix
 from .check import validate_for_the_bus
 from ..errors import DcdiagError, UsageError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK
+from ..logclock import LogClock
 from ..pipeline import Pipeline
 from ..profiles import load_profiles
 from ..status import describe_event
@@ -88,6 +89,7 @@ class Replay:
         self.log = FaultLog(len(profiles))
         self.observers = [self.log, *observers]
         self.first = self.last = math.nan
+        self.clock = LogClock()  # a frame stamped far from its neighbours does not move the time
         self.trace: StepTrace | None = None
         self._trace_to = None  # (stream, keep) of a trace to start with the engine
 
@@ -108,9 +110,26 @@ class Replay:
         self.feed_frame(msg.timestamp, msg.arbitration_id, msg.data, msg.is_extended_id, msg.is_remote_frame,
                         msg.is_error_frame)
 
-    def feed_frame(self, t: float, can_id: int, data: bytes, is_extended: bool, is_remote: bool,
+    def feed_frame(self, timestamp: float, can_id: int, data: bytes, is_extended: bool, is_remote: bool,
                    is_error: bool) -> None:
-        """One frame as ``candump.read_candump`` yields it; its timestamp is the time."""
+        """One frame as ``candump.read_candump`` yields it; its timestamp, through the log clock, is the time."""
+        clock = self.clock
+        t = clock.stamp(timestamp, (can_id, data, is_extended, is_remote, is_error))
+        if t == t:
+            self._judge(t, can_id, data, is_extended, is_remote, is_error)
+        if clock.ready:
+            for t, frame in clock.ready:
+                self._judge(t, *frame)
+            clock.ready.clear()
+
+    def finish(self) -> None:
+        """The end of the log: the frames the log clock still holds are judged (as outliers)."""
+        self.clock.release()
+        for t, frame in self.clock.ready:
+            self._judge(t, *frame)
+        self.clock.ready.clear()
+
+    def _judge(self, t: float, can_id: int, data: bytes, is_extended: bool, is_remote: bool, is_error: bool) -> None:
         engine = self.engine
         if engine is None:
             engine = self._start(t)
@@ -150,6 +169,8 @@ class Replay:
         error_frames = dict(self.engine.status.error_frames) if self.engine else {}
         return {"first_frame": _json_number(self.first), "last_frame": _json_number(self.last),
                 "frames": dict(counts), "error_frames": error_frames,
+                "log_clock": {"outliers": self.clock.outliers, "steps_back": self.clock.steps_back,
+                              "leaps_forward": self.clock.leaps_forward},
                 "alarms": asdict(self.sender.counts), "drives": drives}
 
 
@@ -219,6 +240,7 @@ def replay_file(replay: Replay, path: str, every: int = 0, progress=None) -> Non
             replay.feed(msg)
             if every and n % every == 0:
                 progress(n)
+    replay.finish()
 
 
 def _run(replay: Replay, path: str) -> None:

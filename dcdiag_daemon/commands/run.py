@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import signal
 import sys
@@ -16,6 +17,7 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import replace
+from datetime import datetime, timezone
 from pathlib import Path
 
 import can
@@ -25,16 +27,17 @@ from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL
 from .. import __version__, compiled
 from ..bus import BusSettings, add_bus_arguments, link_is_up, open_bus, settings_from_args
 from ..codec import DEFAULT_NODE_ID, SHIPPED_DRIVES, SYNC_ID
-from ..core.decision import Transition
+from ..core.decision import FaultKind, Transition
+from ..core.diagnosis import FaultEvent
 from ..core.faults import Fault
 from ..core.profile import DriveProfile
 from ..core.simulator import DriveSimulator
 from ..core.trajectory import preset
-from ..daemon import Daemon, DaemonOptions, Hooks
+from ..daemon import Daemon, DaemonOptions, Hooks, steady_clock
 from ..errors import DcdiagError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK, exit_status
 from ..engine import Callbacks, HistoryWriter
-from ..history import FaultHistory, state_directory
+from ..history import CLEAR, FaultHistory, HistoryRecord, state_directory, utc_timestamp
 from ..liveview import LiveView
 from ..notify import Notifier, WatchdogPacer
 from ..pipeline import Pipeline
@@ -184,7 +187,8 @@ def run_daemon(args: argparse.Namespace) -> int:
             settings = settings_from_args(args)
         profiles = load_profiles(paths)
         machine = _demo_machine(profiles) if args.demo else None
-        start = time.time()
+        clock = steady_clock()  # every period and timeout; the wall clock only for what is recorded or shown
+        start = clock()
         pipeline = Pipeline(profiles, start)
         edge = _edge_node(args, paths)
     except DcdiagError as err:
@@ -212,12 +216,9 @@ def run_daemon(args: argparse.Namespace) -> int:
     if edge is not None:
         observers.append(edge)  # a sink of the event engine: raises and clears at once
 
-    def reload(now):
+    def reload():
         notifier.reloading()
-        try:
-            return Pipeline(load_profiles(paths), now)
-        finally:
-            notifier.ready()
+        return load_profiles(paths)
 
     def on_snapshot(snap):
         if edge is not None:
@@ -229,17 +230,23 @@ def run_daemon(args: argparse.Namespace) -> int:
         if live is not None:
             live.update(snap)
 
+    def on_ready():
+        if history is not None:  # the bus is open: what it restores repeats, what it clears goes out
+            _carry_over(daemon, history)
+        notifier.ready(f"judging {len(profiles)} drives on {settings.describe()}")
+
     hooks = Hooks(
         on_snapshot=on_snapshot,
-        on_ready=lambda: notifier.ready(f"judging {len(profiles)} drives on {settings.describe()}"),
+        on_ready=on_ready,
         on_tick=lambda now, healthy: pacer.maybe_ping(time.monotonic(), healthy),
         reload=reload,
+        on_reloaded=notifier.ready,
     )
     options = DaemonOptions(node_id=args.node_id, listen_only=args.listen_only,
                             max_alarm_rate=args.max_alarm_rate, alarm_repeat=args.alarm_repeat)
     link_up = (lambda: link_is_up(settings.channel)) if settings.interface == "socketcan" else (lambda: None)
     daemon = Daemon(lambda ids: open_bus(settings, ids), pipeline, settings.describe(), settings.bitrate,
-                    options, hooks, link_up=link_up, observers=observers)
+                    options, hooks, clock=clock, link_up=link_up, observers=observers)
     if history is not None:
         for old in history.recent(HISTORY_LINES):
             daemon.engine.status.add_event(start, 6, f"history {old.timestamp} {old.action.upper()} {old.drive} "
@@ -313,6 +320,28 @@ def _edge_node(args: argparse.Namespace, paths: list[str]):
     from ..sparkplug.edge import EdgeNode  # paho and protobuf are loaded only where MQTT is on
 
     return EdgeNode(settings, __version__)
+
+
+def _carry_over(daemon: Daemon, history: FaultHistory) -> None:
+    """The faults the history holds active (a restart, even after kill -9): carried over, or cleared.
+
+    Those of drives the profiles still judge stay active until judged again; those of a drive
+    (or a fault) no longer judged are cleared on the bus and in the history at once: nothing
+    would ever clear them, and a PLC would keep their alarm latched.
+    """
+    now = daemon.clock()
+    kinds = {kind.label: kind for kind in FaultKind}
+    for record in daemon.engine.restore(history.active(), now):
+        kind = kinds.get(record.fault, FaultKind.CLEARED)
+        daemon.engine.alarms.submit(record.node_id, FaultEvent(now, kind, Transition.CLEAR, math.nan), now)
+        text = f"CLEAR {record.drive} (node {record.node_id}) {record.fault}: no longer judged by these profiles"
+        daemon.engine.line(now, 5, text)
+        try:
+            history.append(HistoryRecord(timestamp=utc_timestamp(datetime.now(timezone.utc)), drive=record.drive,
+                                         node_id=record.node_id, fault=record.fault, action=CLEAR, metric=None,
+                                         message=text))
+        except OSError as err:
+            log.warning("fault history: cannot record the clear of %s %s: %s", record.drive, record.fault, err)
 
 
 def _terminal_alive() -> bool:
