@@ -106,3 +106,51 @@ def test_a_denormal_inertia_is_refused_before_a_healthy_log_is_judged(logs, tmp_
                           "--profiles", str(profile)], capture_output=True, text=True, timeout=120)
     assert out.returncode == 78, out.stdout + out.stderr
     assert "motor.J" in out.stderr and "unidentifiable" not in out.stdout + out.stderr
+
+
+def edited_log(source, path, shift_after=None, shift=0.0, silent=(2.0, 2.5), extra=()):
+    """The healthy log with the x-axis's TPDOs missing in ``silent`` (SYNC goes on), its clock
+    shifted by ``shift`` from ``shift_after`` s on, and ``extra`` lines inserted after 1 s."""
+    lines, inserted = [], False
+    for line in source.read_text().splitlines():
+        t = float(line.split()[0][1:-1])
+        frame_id = line.split()[2].split("#")[0]
+        if silent[0] <= t < silent[1] and frame_id != "080":
+            continue
+        if t >= 1.0 and not inserted:
+            lines += list(extra)
+            inserted = True
+        if shift_after is not None and t >= shift_after:
+            line = f"({t + shift:.6f}) " + line.split(" ", 1)[1]
+        lines.append(line)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def replayed(log, tmp_path):
+    report = tmp_path / "r.json"
+    cli("replay", str(log), "--profiles", X_AXIS, "--report", str(report))
+    data = json.loads(report.read_text())
+    return data, [(f["kind"], f["raised_offset"], f["cleared_offset"]) for f in data["drives"][0]["faults"]]
+
+
+def test_a_frame_stamped_an_hour_ahead_or_at_inf_blinds_nothing(logs, tmp_path):
+    # issue 14 item 3: one such frame gave a false "no data" cleared before it was raised,
+    # and silence checks stopped for the rest of the log: the silence at 2 s went unreported
+    log = edited_log(logs[".log"][0], tmp_path / "outliers.log",
+                     extra=["(3601.000000) vcan0 123#00", "(inf) vcan0 124#00"])
+    data, faults = replayed(log, tmp_path)
+    assert data["log_clock"] == {"outliers": 2, "steps_back": 0, "leaps_forward": 0}
+    ((kind, raised, cleared),) = faults
+    assert kind == "no_data" and 2.0 < raised < 2.1 and 2.5 <= cleared < 2.51
+
+
+def test_a_step_back_of_the_logs_clock_does_not_blind_silence_detection(logs, tmp_path):
+    # the recorder's clock set back 30 s at 1.5 s: the silence at 2 s (by the log's own spacing) is reported
+    log = edited_log(logs[".log"][0], tmp_path / "stepped.log", shift_after=1.5, shift=-30.0,
+                     silent=(2.0, 2.5))
+    data, faults = replayed(log, tmp_path)
+    assert data["log_clock"]["steps_back"] == 1
+    ((kind, raised, cleared),) = faults
+    # the first frame after the step takes the clock's time, 1 ms before its own spacing would put it
+    assert kind == "no_data" and 2.0 < raised < 2.1 and 2.498 <= cleared < 2.51
