@@ -33,6 +33,7 @@ class DriveView:
     minimum: float  # the least eq. 19 value since the start (inf before the first), and when (nan before)
     minimum_time: float
     estimates: dict[str, float] = field(default_factory=dict)  # what the detectors estimate of it, KIND/NAME
+    carried_over: tuple[FaultKind, ...] = ()  # active before a restart or reload, not judged since
 
     @property
     def name(self) -> str:
@@ -44,7 +45,9 @@ class DriveView:
 
     @property
     def state(self) -> str:
-        """ok, fault, no data, waiting, at rest, or why the last step was not judged."""
+        """ok, fault, carried over, no data, waiting, at rest, or why the last step was not judged."""
+        if self.carried_over:
+            return "carried over"
         if self.silent:
             return "no data"
         if self.last_sample is None:
@@ -64,6 +67,6 @@ def view_of(drive: Drive, index: int) -> DriveView:
         window_minimum=d.window_minimum, active=tuple(d.active), silent=d.silent, steps_judged=d.steps_judged,
         not_evaluated=dict(d.not_evaluated), malformed=dict(drive.malformed),
         incomplete_steps=drive.assembler.incomplete, minimum=d.minimum,
-        minimum_time=d.minimum_time,
+        minimum_time=d.minimum_time, carried_over=tuple(d.carried_over),
         estimates={f"{det.kind.label}/{name}": v for det in d.detectors for name, v in det.estimates().items()},
     )

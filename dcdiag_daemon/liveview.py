@@ -36,7 +36,8 @@ SPARK_MAX = 30  # columns: 60 points at 4 Hz shown as 30 minima of 0.5 s each
 EVENTS_SHOWN = 10
 
 BUS_STYLES = {"up": "bold green", "down": "bold red", "gone": "bold red", "opening": "yellow", "replay": "cyan"}
-STATE_STYLES = {"ok": "green", "fault": "bold red", "no data": "magenta", "at rest": "dim", "waiting": "dim"}
+STATE_STYLES = {"ok": "green", "fault": "bold red", "carried over": "red", "no data": "magenta", "at rest": "dim",
+                "waiting": "dim"}
 OTHER_STATE_STYLE = "yellow"  # reversal, invalid: judged neither way this step
 EVENT_STYLES = {3: "bold red", 4: "yellow", 5: "green", 6: ""}  # as the plain lines (reporting.py)
 BAD = "bold red"

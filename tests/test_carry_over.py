@@ -1,0 +1,221 @@
+"""Fault state across a restart (after kill -9) and a reload (issue 14 items 2, 5 and 6).
+
+Each daemon runs in process on a scripted bus and a fake clock; what it
+sends is decoded with cantools, what it records is read back from the
+history file.  A restart is a second daemon on the same state directory,
+which is what ``kill -9`` leaves (every history line is fsync-ed before the
+alarm goes out: tests/test_history.py kills a writer to show it).
+"""
+
+import threading
+from dataclasses import replace
+
+import can
+import cantools
+
+from dcdiag_daemon.commands.run import _carry_over
+from dcdiag_daemon.daemon import Daemon, DaemonOptions, Hooks
+from dcdiag_daemon.engine import Callbacks, HistoryWriter
+from dcdiag_daemon.history import FaultHistory, HistoryRecord
+from dcdiag_daemon.pipeline import Pipeline
+from dcdiag_daemon.profiles import load_profiles
+from dcdiag_daemon.status import summary_line
+
+from .conftest import DRIVES
+
+DB = cantools.database.load_file(str(DRIVES / "dcdiag.dbc"))
+TPDO1, TPDO2 = DB.get_message_by_name("TPDO1"), DB.get_message_by_name("TPDO2")
+ALARM_ID = 0x0FE
+X, Y = load_profiles([DRIVES / "x-axis.yaml"])[0], load_profiles([DRIVES / "y-axis.yaml"])[0]
+
+
+class Clock:
+    def __init__(self, t=1000.0):
+        self.t = t
+
+    def __call__(self):
+        return self.t
+
+
+def step(t, node=1, speed=100.0, planned=100.0):
+    return [can.Message(timestamp=t, arbitration_id=0x080, data=b"", is_extended_id=False),
+            can.Message(timestamp=t + 1e-4, arbitration_id=0x180 + node, is_extended_id=False,
+                        data=TPDO1.encode({"PositionActual": speed * t % 1000, "VelocityActual": speed})),
+            can.Message(timestamp=t + 2e-4, arbitration_id=0x280 + node, is_extended_id=False,
+                        data=TPDO2.encode({"CurrentActual": 1.0, "VelocityDemand": planned, "VoltageActual": 30.0}))]
+
+
+def steps(t0, n, nodes=(1,), **kw):
+    return [m for k in range(n) for node in nodes for m in step(t0 + k * 1e-3, node, **kw)
+            if node == nodes[0] or m.arbitration_id != 0x080]
+
+
+class Bus:
+    """Plays a script: messages (the clock follows them), None (time passes), callables (called)."""
+
+    def __init__(self, script, clock, stop):
+        self.script, self.clock, self.stop = list(script), clock, stop
+        self.sent = []
+
+    def recv(self, timeout=None):
+        while self.script and callable(self.script[0]):
+            self.script.pop(0)()
+        if not self.script:
+            self.stop.set()
+            return None
+        item = self.script.pop(0)
+        if item is None:
+            self.clock.t += timeout
+            return None
+        self.clock.t = max(self.clock.t, item.timestamp)
+        return item
+
+    def send(self, msg, timeout=None):
+        self.sent.append((self.clock.t, DB.decode_message(msg.arbitration_id, msg.data)))
+
+    def set_filters(self, filters):
+        pass
+
+    def shutdown(self):
+        pass
+
+
+def run(profiles, script, history, clock, reload=None, restore=False, repeat=5.0):
+    stop = threading.Event()
+    bus = Bus(script, clock, stop)
+    lines = []
+    daemon = None
+
+    def on_ready():
+        if restore:
+            _carry_over(daemon, history)
+
+    hooks = Hooks(on_ready=on_ready, reload=reload)
+    daemon = Daemon(lambda ids: bus, Pipeline(profiles, clock()), "test", None,
+                    DaemonOptions(node_id=0x7E, alarm_repeat=repeat), hooks, clock=clock, wall=clock,
+                    observers=[HistoryWriter(history), Callbacks(on_line=lambda line: lines.append(line.text))])
+    daemon.stop_requested = stop
+    daemon.run()
+    return daemon, bus.sent, lines
+
+
+def alarms(sent):
+    return [(a["DriveId"], str(a["Fault"])) for _, a in sent]
+
+
+def history_of(history):
+    return [(r.drive, r.fault, r.action) for r in history.recent(100)]
+
+
+def test_a_fault_active_at_kill_is_carried_over_then_cleared_on_the_bus_and_in_the_history(tmp_path):
+    history = FaultHistory(tmp_path)
+    clock = Clock()
+    run([X], steps(1000.0, 50) + steps(1000.05, 30, speed=0.0), history, clock)  # stalls: raised
+    assert history_of(history) == [("x-axis", "unidentifiable", "raise")]
+    # restarted: the drive runs well; x-axis.yaml clears after 200 good steps in a row
+    daemon, sent, lines = run([X], steps(2000.0, 300), FaultHistory(tmp_path), Clock(2000.0), restore=True)
+    assert alarms(sent)[0] == (1, "unidentifiable")  # re-announced at once: it is still active
+    assert alarms(sent)[-1] == (1, "cleared") and alarms(sent).count((1, "cleared")) == 1
+    assert any(line.startswith("CARRIED OVER x-axis (node 1) unidentifiable") for line in lines)
+    assert history_of(history) == [("x-axis", "unidentifiable", "raise"), ("x-axis", "unidentifiable", "clear")]
+    assert daemon.engine.drives()[0].state == "ok"
+
+
+def test_a_carried_over_fault_shows_as_such_until_judged_again_and_one_still_there_is_confirmed(tmp_path):
+    history = FaultHistory(tmp_path)
+    run([X], steps(1000.0, 50) + steps(1000.05, 30, speed=0.0), history, Clock())
+    # restarted, at rest (not judged): carried over; then stalled again: confirmed, with no second raise
+    daemon, sent, _ = run([X], steps(2000.0, 20, speed=0.0, planned=0.0), FaultHistory(tmp_path), Clock(2000.0),
+                          restore=True)
+    assert daemon.engine.drives()[0].state == "carried over"
+    daemon, sent, _ = run([X], steps(3000.0, 50, speed=0.0), FaultHistory(tmp_path), Clock(3000.0), restore=True)
+    assert daemon.engine.drives()[0].state == "fault"
+    assert history_of(history) == [("x-axis", "unidentifiable", "raise")]
+
+
+def test_a_fault_of_a_drive_no_longer_in_the_profiles_is_cleared_at_start(tmp_path):
+    history = FaultHistory(tmp_path)
+    history.append(HistoryRecord("2024-05-01T12:00:00.000Z", "w-axis", 9, "no_data", "raise", None, "old"))
+    _, sent, _ = run([X], steps(2000.0, 20), FaultHistory(tmp_path), Clock(2000.0), restore=True)
+    assert alarms(sent) == [(9, "cleared")]
+    assert history_of(history)[-1] == ("w-axis", "no_data", "clear")
+
+
+def reload_at(daemon_ref, loaded):
+    """Script items: ask for a reload, let its thread load, and go on once it has."""
+    return [lambda: daemon_ref[0].reload_requested.set(), None, lambda: loaded.wait(10)]
+
+
+def loader(profiles, loaded):
+    def load():
+        loaded.set()
+        return profiles
+
+    return load
+
+
+def test_a_reload_keeps_an_unchanged_drives_fault_without_a_second_raise(tmp_path):
+    history = FaultHistory(tmp_path)
+    loaded, daemon_ref = threading.Event(), []
+    script = steps(1000.0, 50) + steps(1000.05, 30, speed=0.0)  # stalls: raised
+    script += reload_at(daemon_ref, loaded) + steps(1000.1, 100, speed=0.0)  # still stalled after the reload
+    daemon, sent, lines = run_with_ref(daemon_ref, [X], script, history, Clock(), reload=loader([X], loaded))
+    assert any(line.startswith("RELOAD done") for line in lines)
+    assert alarms(sent) == [(1, "unidentifiable")]
+    assert history_of(history) == [("x-axis", "unidentifiable", "raise")]
+
+
+def test_a_reload_that_removes_a_faulted_drive_clears_it_once_and_repeats_it_no_more(tmp_path):
+    history = FaultHistory(tmp_path)
+    loaded, daemon_ref = threading.Event(), []
+    script = steps(1000.0, 50, nodes=(1, 2)) + steps(1000.05, 30, nodes=(1, 2), speed=0.0)  # both stall
+    script += reload_at(daemon_ref, loaded)
+    script += steps(1000.1, 12_000, speed=0.0)  # 12 s more of the x-axis stalled: two repeats of its alarm
+    daemon, sent, lines = run_with_ref(daemon_ref, [X, Y], script, history, Clock(), reload=loader([X], loaded))
+    assert alarms(sent)[:2] == [(1, "unidentifiable"), (2, "unidentifiable")]
+    after = alarms(sent)[2:]
+    assert after.count((2, "cleared")) == 1 and (2, "unidentifiable") not in after
+    assert after.count((1, "unidentifiable")) == 2  # x-axis's repeats, every 5 s
+    assert history_of(history)[-1] == ("y-axis", "unidentifiable", "clear")
+
+
+def test_a_reload_that_hangs_blocks_no_frame_and_fails_in_one_line_at_its_deadline(tmp_path):
+    history = FaultHistory(tmp_path)
+    clock = Clock()
+    release = threading.Event()
+    daemon_ref = []
+    script = [lambda: daemon_ref[0].reload_requested.set()] + steps(1000.0, 500) + [None] * int(11 / 0.02)
+    try:
+        daemon, sent, lines = run_with_ref(daemon_ref, [X], script, history, clock, reload=release.wait)
+    finally:
+        release.set()
+    assert daemon.engine.drives()[0].steps_judged >= 490  # judged while the reload hung
+    (failed,) = [line for line in lines if line.startswith("RELOAD failed")]
+    assert failed == "RELOAD failed, old profiles kept: loading took longer than 10 s"
+
+
+def test_the_summary_after_a_reload_counts_frames_on(tmp_path):
+    history = FaultHistory(tmp_path)
+    clock = Clock()
+    daemon_ref = []
+    script = steps(1000.0, 1000) + [lambda: daemon_ref[0].reload_requested.set(), None] + steps(1001.0, 300)
+    daemon, _, _ = run_with_ref(daemon_ref, [X], script, history, clock, reload=lambda: [replace(X, gamma=0.4)])
+    daemon.engine.sample(clock.t)
+    summary = summary_line(daemon.engine.snapshot(clock.t))
+    assert daemon.engine.pipeline.counts.received == 3 * 1300
+    assert " -" not in summary.split("frames/s")[0].rsplit(";", 1)[1]
+
+
+def run_with_ref(ref, *args, **kw):
+    """``run``, with ``ref[0]`` the daemon once it exists (for a script's callables)."""
+    original = Daemon.__init__
+
+    def init(self, *a, **k):
+        original(self, *a, **k)
+        ref.append(self)
+
+    Daemon.__init__ = init
+    try:
+        return run(*args, **kw)
+    finally:
+        Daemon.__init__ = original
