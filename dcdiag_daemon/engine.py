@@ -217,16 +217,24 @@ class Engine:
     def _emit(self, events: list[tuple[Drive, FaultEvent]], now: float) -> None:
         drives = self.pipeline.drives
         for drive, event in events:
+            # the history first, then the bus: a kill -9 between them leaves a recorded fault whose
+            # alarm a restart sends (carried over), never an alarm the history does not know
             try:
-                self.alarms.submit(drive.profile.node_id, event, now)
                 view = view_of(drive, drives.index(drive))
                 wall = self.wall(now)
                 line = self.status.fault_event(view, event, wall)
                 for observer in self.observers:
-                    observer.on_line(line)
-                    observer.on_fault(view, event, wall)
+                    try:
+                        observer.on_line(line)
+                        observer.on_fault(view, event, wall)
+                    except Exception as err:  # noqa: BLE001 - a full disk must not silence the alarm
+                        self.caught("reporting a fault", err, f"{drive.profile.name} {event}", now)
             except Exception as err:  # noqa: BLE001
                 self.caught("reporting a fault", err, f"{drive.profile.name} {event}", now)
+            try:
+                self.alarms.submit(drive.profile.node_id, event, now)
+            except Exception as err:  # noqa: BLE001
+                self.caught("sending an alarm", err, f"{drive.profile.name} {event}", now)
 
 
 class Callbacks(Observer):

@@ -219,3 +219,12 @@ def run_with_ref(ref, *args, **kw):
         return run(*args, **kw)
     finally:
         Daemon.__init__ = original
+
+
+def test_a_full_state_directory_silences_no_alarm(tmp_path):
+    # history.jsonl on /dev/full: every append is ENOSPC, as on a full disk
+    (tmp_path / "history.jsonl").symlink_to("/dev/full")
+    daemon, sent, lines = run([X], steps(1000.0, 50) + steps(1000.05, 30, speed=0.0), FaultHistory(tmp_path), Clock())
+    assert alarms(sent) == [(1, "unidentifiable")]
+    assert sum("ERROR reporting a fault: OSError" in line for line in lines) == 1  # said once, counted
+    assert daemon.engine.status.errors == 1
