@@ -17,12 +17,23 @@ Parts:
     No exception may escape, the counters must equal what was sent (unknown,
     remote, error frames, malformed per drive and kind), and no drive but
     the victim may raise a fault.
+
+``kill9``
+    The daemon in a child process (``--child``), judging drives that a player
+    thread in the same process stalls and frees on a seeded schedule, on
+    python-can's virtual bus, with a second bus writing down every alarm frame
+    it hears; killed with SIGKILL at random moments and started again on the
+    same state directory, over and over; a last run with every drive well.
+    Then: every drive's last alarm frame on the bus is its clear, the
+    history holds no fault raised and not cleared, every alarm heard is a
+    fault the history knows, and no history line is unreadable.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import sys
 from collections import Counter
@@ -174,9 +185,142 @@ def pipeline_fuzz(n_healthy: int, seed: int) -> dict:
             "clean": crashes == 0 and not false_alarms and not mismatches}
 
 
+KILL9_DRIVES = 3
+KILL9_PERIOD = 1.3  # s: each drive stalls for a period and runs well for one, drive i shifted by i/3 of it
+ALARM_ID = 0x0FE  # EMCY of the daemon's default node id 0x7E
+
+
+def kill9_child(state: str, heard: str, lifetime: float, healthy: bool) -> None:
+    """One life of the daemon: judge until ``lifetime`` s, unless killed first (which is the point)."""
+    import struct
+    import threading
+    import time
+
+    import can
+
+    from dcdiag_daemon.daemon import Daemon, DaemonOptions, Hooks
+    from dcdiag_daemon.engine import HistoryWriter
+    from dcdiag_daemon.history import FaultHistory
+    from dcdiag_daemon.commands.run import _carry_over
+
+    profiles = kill9_profiles()
+    channel = "kill9"
+    history = FaultHistory(state)
+    stop = threading.Event()
+    daemon = None
+
+    def on_ready():
+        _carry_over(daemon, history)
+
+    daemon = Daemon(lambda ids: can.Bus(channel, interface="virtual"), Pipeline(profiles, time.time()), channel,
+                    None, DaemonOptions(node_id=0x7E), Hooks(on_ready=on_ready), observers=[HistoryWriter(history)])
+    listener = can.Bus(channel, interface="virtual")
+    # stamped on the 1 ms grid, as a drive's frames are: a sleep late under load is no gap in the steps
+    player = can.Bus(channel, interface="virtual", preserve_timestamps=True)
+    epoch = float(os.environ.get("DCDIAG_KILL9_EPOCH", "0"))
+
+    def play() -> None:
+        k = 0
+        start, wall = time.monotonic(), time.time()
+        while not stop.is_set():
+            t = wall + k * 1e-3
+            for i, p in enumerate(profiles):
+                phase = int((t - epoch) / KILL9_PERIOD + i / len(profiles)) % 2
+                speed = 100.0 if healthy or phase == 0 else 0.0
+                if i == 0:
+                    player.send(can.Message(timestamp=t, arbitration_id=0x080, data=b"", is_extended_id=False))
+                player.send(can.Message(timestamp=t, arbitration_id=0x180 + p.node_id, is_extended_id=False,
+                                        data=struct.pack("<ii", round(speed * (t - epoch) % 1000 / 1e-4),
+                                                         round(speed / 1e-4))))
+                player.send(can.Message(timestamp=t, arbitration_id=0x280 + p.node_id, is_extended_id=False,
+                                        data=struct.pack("<hih", 100, round(100.0 / 1e-4), 3000)))
+            k += 1
+            time.sleep(max(0.0, start + k * 1e-3 - time.monotonic()))
+
+    def listen() -> None:
+        with open(heard, "a", encoding="ascii") as out:
+            while not stop.is_set():
+                msg = listener.recv(0.05)
+                if msg is not None and msg.arbitration_id == ALARM_ID:
+                    out.write(f"{msg.data[3]} {msg.data[4]}\n")  # DriveId, Fault (drives/dcdiag.dbc)
+                    out.flush()
+
+    threads = [threading.Thread(target=play, daemon=True), threading.Thread(target=listen, daemon=True)]
+    for thread in threads:
+        thread.start()
+    threading.Timer(lifetime, daemon.stop_requested.set).start()
+    daemon.run()
+    stop.set()
+    for thread in threads:
+        thread.join()
+    history.close()
+    listener.shutdown()
+    player.shutdown()
+
+
+def kill9_profiles():
+    from dataclasses import replace
+
+    from dcdiag_daemon.codec import SHIPPED_DRIVES
+    from dcdiag_daemon.profiles import load_profiles
+
+    x = next(p for p in load_profiles([SHIPPED_DRIVES]) if p.name == "x-axis")
+    return [replace(x, name=f"x-axis-{n}", node_id=n, frames=replace(x.frames, id_offset=n))
+            for n in range(1, KILL9_DRIVES + 1)]
+
+
+def kill9(kills: int, seed: int) -> dict:
+    """The kill9 part: ``kills`` lives ended by SIGKILL, then a last one with every drive well."""
+    import subprocess
+    import tempfile
+    import time
+
+    from dcdiag_daemon.history import FaultHistory
+
+    rng = random.Random(seed)
+    work = tempfile.mkdtemp(prefix="dcdiag-kill9-")
+    state, heard = os.path.join(work, "state"), os.path.join(work, "heard.txt")
+    env = dict(os.environ, DCDIAG_KILL9_EPOCH=str(time.time()))
+    killed = 0
+    for _ in range(kills):
+        child = subprocess.Popen([sys.executable, "-m", "bench.reliability", "--child", state, heard, "60", "0"],
+                                 env=env, stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(1.0, 3.0))  # start-up, then some raises and clears
+        child.kill()
+        child.wait()
+        killed += child.returncode == -9
+    last = subprocess.run([sys.executable, "-m", "bench.reliability", "--child", state, heard, "2.5", "1"],
+                          env=env, stderr=subprocess.PIPE, text=True, timeout=120)
+    history = FaultHistory(state)
+    records = history.recent(10**6)
+    active = history.active()
+    skipped = history.skipped_lines
+    with open(heard, encoding="ascii") as f:
+        frames = [tuple(int(v) for v in line.split()) for line in f if line.strip()]
+    nodes = {p.node_id: p.name for p in kill9_profiles()}
+    last_frame = {}
+    for drive_id, fault in frames:
+        last_frame[drive_id] = fault
+    known = {(r.node_id, r.fault) for r in records if r.action == "raise"}
+    labels = {1: "unidentifiable", 2: "measuring_system", 3: "limit_exceeded", 4: "no_data", 5: "bus"}
+    unknown_alarms = sorted({(d, f) for d, f in frames if f and (d, labels.get(f, str(f))) not in known})
+    not_cleared = sorted(n for n in nodes if last_frame.get(n, 0) != 0 and n in last_frame)
+    figures = {"seed": seed, "kills": killed, "drives": len(nodes), "alarm_frames_heard": len(frames),
+               "raises_recorded": sum(r.action == "raise" for r in records),
+               "clears_recorded": sum(r.action == "clear" for r in records),
+               "active_in_history_at_end": [(r.drive, r.fault) for r in active],
+               "drives_whose_last_alarm_is_not_a_clear": not_cleared,
+               "alarms_heard_unknown_to_the_history": unknown_alarms, "unreadable_history_lines": skipped,
+               "last_run_exit": last.returncode}
+    clean = (killed == kills and not active and not not_cleared and not unknown_alarms and skipped == 0
+             and last.returncode == 0 and figures["raises_recorded"] > 0)
+    return {"part": "kill9", "figures": figures, "clean": clean}
+
+
 PARTS = {
     # name: (function, its size in the long form, in --quick)
     "pipeline_fuzz": (pipeline_fuzz, 1_000_000, 50_000),
+    "kill9": (kill9, 24, 3),
 }
 
 
@@ -185,7 +329,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("parts", nargs="*", metavar="PART", help=f"parts to run (default: all): {', '.join(PARTS)}")
     parser.add_argument("--quick", action="store_true", help="the sizes of the short form")
     parser.add_argument("--seed", type=int, default=14, help="the fuzzers' seed (default 14)")
+    parser.add_argument("--child", nargs=4, metavar=("STATE", "HEARD", "LIFETIME", "HEALTHY"),
+                        help=argparse.SUPPRESS)  # one life of the kill9 part's daemon
     args = parser.parse_args(argv)
+    if args.child:
+        state, heard, lifetime, healthy = args.child
+        kill9_child(state, heard, float(lifetime), healthy == "1")
+        return 0
     unknown = set(args.parts) - set(PARTS)
     if unknown:
         parser.error(f"no part {', '.join(sorted(unknown))}; there are {', '.join(PARTS)}")

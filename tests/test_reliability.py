@@ -59,3 +59,12 @@ def test_any_frames_at_any_times_never_raise_and_are_all_counted(frames):
             pipeline.on_frame(can_id if extended else can_id & 0x7FF, data, t, extended, remote)
         pipeline.check_silence(t if math.isfinite(t) else 0.0)
     assert pipeline.counts.received == len(frames)
+
+
+def test_kill_9_at_random_moments_loses_no_fault_and_leaves_none_latched():
+    line = reliability.kill9(2, seed=3)
+    figures = line["figures"]
+    assert figures["kills"] == 2 and figures["raises_recorded"] > 0
+    assert figures["active_in_history_at_end"] == [] and figures["drives_whose_last_alarm_is_not_a_clear"] == []
+    assert figures["alarms_heard_unknown_to_the_history"] == [] and figures["unreadable_history_lines"] == 0
+    assert line["clean"]
