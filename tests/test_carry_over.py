@@ -22,6 +22,7 @@ from dcdiag_daemon.profiles import load_profiles
 from dcdiag_daemon.status import summary_line
 
 from .conftest import DRIVES
+from .test_daemon import ScriptedBus
 
 DB = cantools.database.load_file(str(DRIVES / "dcdiag.dbc"))
 TPDO1, TPDO2 = DB.get_message_by_name("TPDO1"), DB.get_message_by_name("TPDO2")
@@ -50,51 +51,33 @@ def steps(t0, n, nodes=(1,), **kw):
             if node == nodes[0] or m.arbitration_id != 0x080]
 
 
-class Bus:
-    """Plays a script: messages (the clock follows them), None (time passes), callables (called)."""
-
-    def __init__(self, script, clock, stop):
-        self.script, self.clock, self.stop = list(script), clock, stop
-        self.sent = []
+class Bus(ScriptedBus):
+    """test_daemon's scripted bus, with callables in the script (called as they come), alarms decoded."""
 
     def recv(self, timeout=None):
         while self.script and callable(self.script[0]):
             self.script.pop(0)()
-        if not self.script:
-            self.stop.set()
-            return None
-        item = self.script.pop(0)
-        if item is None:
-            self.clock.t += timeout
-            return None
-        self.clock.t = max(self.clock.t, item.timestamp)
-        return item
+        return super().recv(timeout)
 
     def send(self, msg, timeout=None):
         self.sent.append((self.clock.t, DB.decode_message(msg.arbitration_id, msg.data)))
 
-    def set_filters(self, filters):
-        pass
 
-    def shutdown(self):
-        pass
-
-
-def run(profiles, script, history, clock, reload=None, restore=False, repeat=5.0):
-    stop = threading.Event()
-    bus = Bus(script, clock, stop)
+def run(profiles, script, history, clock, reload=None, restore=False, repeat=5.0, daemon_ref=None):
+    """A daemon on ``script``; ``daemon_ref[0]`` is the daemon (for the script's callables)."""
+    ref = daemon_ref if daemon_ref is not None else []
+    bus = Bus(script, clock, ref)
     lines = []
-    daemon = None
 
     def on_ready():
         if restore:
-            _carry_over(daemon, history)
+            _carry_over(ref[0], history)
 
-    hooks = Hooks(on_ready=on_ready, reload=reload)
     daemon = Daemon(lambda ids: bus, Pipeline(profiles, clock()), "test", None,
-                    DaemonOptions(node_id=0x7E, alarm_repeat=repeat), hooks, clock=clock, wall=clock,
+                    DaemonOptions(node_id=0x7E, alarm_repeat=repeat), Hooks(on_ready=on_ready, reload=reload),
+                    clock=clock, wall=clock,
                     observers=[HistoryWriter(history), Callbacks(on_line=lambda line: lines.append(line.text))])
-    daemon.stop_requested = stop
+    ref.append(daemon)
     daemon.run()
     return daemon, bus.sent, lines
 
@@ -159,7 +142,7 @@ def test_a_reload_keeps_an_unchanged_drives_fault_without_a_second_raise(tmp_pat
     loaded, daemon_ref = threading.Event(), []
     script = steps(1000.0, 50) + steps(1000.05, 30, speed=0.0)  # stalls: raised
     script += reload_at(daemon_ref, loaded) + steps(1000.1, 100, speed=0.0)  # still stalled after the reload
-    daemon, sent, lines = run_with_ref(daemon_ref, [X], script, history, Clock(), reload=loader([X], loaded))
+    daemon, sent, lines = run([X], script, history, Clock(), reload=loader([X], loaded), daemon_ref=daemon_ref)
     assert any(line.startswith("RELOAD done") for line in lines)
     assert alarms(sent) == [(1, "unidentifiable")]
     assert history_of(history) == [("x-axis", "unidentifiable", "raise")]
@@ -171,7 +154,7 @@ def test_a_reload_that_removes_a_faulted_drive_clears_it_once_and_repeats_it_no_
     script = steps(1000.0, 50, nodes=(1, 2)) + steps(1000.05, 30, nodes=(1, 2), speed=0.0)  # both stall
     script += reload_at(daemon_ref, loaded)
     script += steps(1000.1, 12_000, speed=0.0)  # 12 s more of the x-axis stalled: two repeats of its alarm
-    daemon, sent, lines = run_with_ref(daemon_ref, [X, Y], script, history, Clock(), reload=loader([X], loaded))
+    daemon, sent, lines = run([X, Y], script, history, Clock(), reload=loader([X], loaded), daemon_ref=daemon_ref)
     assert alarms(sent)[:2] == [(1, "unidentifiable"), (2, "unidentifiable")]
     after = alarms(sent)[2:]
     assert after.count((2, "cleared")) == 1 and (2, "unidentifiable") not in after
@@ -186,7 +169,7 @@ def test_a_reload_that_hangs_blocks_no_frame_and_fails_in_one_line_at_its_deadli
     daemon_ref = []
     script = [lambda: daemon_ref[0].reload_requested.set()] + steps(1000.0, 500) + [None] * int(11 / 0.02)
     try:
-        daemon, sent, lines = run_with_ref(daemon_ref, [X], script, history, clock, reload=release.wait)
+        daemon, sent, lines = run([X], script, history, clock, reload=release.wait, daemon_ref=daemon_ref)
     finally:
         release.set()
     assert daemon.engine.drives()[0].steps_judged >= 490  # judged while the reload hung
@@ -199,26 +182,11 @@ def test_the_summary_after_a_reload_counts_frames_on(tmp_path):
     clock = Clock()
     daemon_ref = []
     script = steps(1000.0, 1000) + [lambda: daemon_ref[0].reload_requested.set(), None] + steps(1001.0, 300)
-    daemon, _, _ = run_with_ref(daemon_ref, [X], script, history, clock, reload=lambda: [replace(X, gamma=0.4)])
+    daemon, _, _ = run([X], script, history, clock, reload=lambda: [replace(X, gamma=0.4)], daemon_ref=daemon_ref)
     daemon.engine.sample(clock.t)
     summary = summary_line(daemon.engine.snapshot(clock.t))
     assert daemon.engine.pipeline.counts.received == 3 * 1300
     assert " -" not in summary.split("frames/s")[0].rsplit(";", 1)[1]
-
-
-def run_with_ref(ref, *args, **kw):
-    """``run``, with ``ref[0]`` the daemon once it exists (for a script's callables)."""
-    original = Daemon.__init__
-
-    def init(self, *a, **k):
-        original(self, *a, **k)
-        ref.append(self)
-
-    Daemon.__init__ = init
-    try:
-        return run(*args, **kw)
-    finally:
-        Daemon.__init__ = original
 
 
 def test_a_full_state_directory_silences_no_alarm(tmp_path):
