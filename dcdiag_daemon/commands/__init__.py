@@ -1,14 +1,19 @@
 """The subcommands of ``dcdiag-daemon``: one module each, with ``add_subparser``."""
 
+import os
+
 from ..errors import UsageError
 
-LOG_SUFFIXES = (".log", ".asc", ".blf")
-"""Log formats by suffix, as python-can's Logger and LogReader pick them."""
 LOG_CHANNEL = "vcan0"
 """The channel named in a log the tools write, as candump names it."""
 
 
-def check_log_suffix(path: str, what: str) -> None:
-    """A UsageError naming ``what`` unless ``path`` is a log python-can reads and writes."""
-    if not path.endswith(LOG_SUFFIXES):
-        raise UsageError(f"{what} {path}: expected a file ending in {', '.join(LOG_SUFFIXES)}")
+def check_output_path(path: str, what: str) -> None:
+    """A UsageError naming ``what`` unless a file can be written at ``path``: asked before the work, not after."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise UsageError(f"{what} {path}: is a folder; give a file name")
+    if not os.path.isdir(folder):
+        raise UsageError(f"{what} {path}: no folder {folder}")
+    if not os.access(folder, os.W_OK):
+        raise UsageError(f"{what} {path}: the folder {folder} is not writable")

@@ -19,17 +19,17 @@ import can
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL, AlarmSender
-from ..candump import read_candump
 from ..codec import DEFAULT_NODE_ID
 from ..core.decision import Transition
 from ..core.diagnosis import FaultEvent
 from ..drivestate import DriveView
 from ..engine import Engine, Observer
-from . import LOG_CHANNEL, check_log_suffix
+from . import LOG_CHANNEL, check_output_path
 from .check import validate_for_the_bus
 from ..errors import DcdiagError, UsageError
-from ..exitcodes import EXIT_FAILURE, EXIT_OK
+from ..exitcodes import EXIT_OK
 from ..logclock import LogClock
+from ..logfiles import READ_SUFFIXES, WRITE_SUFFIXES, DamagedLog, check_log_path, read_frames
 from ..pipeline import Pipeline
 from ..profiles import load_profiles
 from ..status import describe_event
@@ -40,7 +40,8 @@ def add_subparser(subparsers) -> None:
     parser = subparsers.add_parser(
         "replay",
         help="judge a recorded log as the live daemon would",
-        description="Feed a recorded log (candump .log, .asc, .blf) through the daemon's pipeline with the "
+        description="Feed a recorded log (any format python-can reads: candump .log, .asc, .blf, .csv, .db, "
+        ".trc, .mf4 with asammdf, each also .gz) through the daemon's pipeline with the "
         "log's timestamps as its clock.",
     )
     parser.add_argument("file", metavar="FILE", help="recorded log")
@@ -174,6 +175,15 @@ class Replay:
                 "alarms": asdict(self.sender.counts), "drives": drives}
 
 
+def _eq19_text(value) -> str:
+    """An eq. 19 value of the report (a number, "-inf" or None) as the summary prints it."""
+    if value is None or value == "inf":  # the least of no value
+        return "none (no step judged)"
+    if value == "-inf":
+        return "-inf (a stalled step)"
+    return f"{value:.4f}"
+
+
 def _json_number(value: float):
     """JSON has no inf or nan: -inf (a stalled step) is written as the string "-inf", nan as null."""
     if value is None or math.isnan(value):
@@ -186,9 +196,12 @@ def _do_replay(args: argparse.Namespace) -> int:
     validate_for_the_bus(profiles)  # the pipeline is built at the first frame: its errors come now
     if not Path(args.file).is_file():
         raise UsageError(f"{args.file}: no such file")
-    check_log_suffix(args.file, "log")
+    check_log_path(args.file, "log", READ_SUFFIXES)
     if args.output:
-        check_log_suffix(args.output, "--output")
+        check_log_path(args.output, "--output", WRITE_SUFFIXES)
+    for flag in ("output", "report", "trace", "plot"):  # before the work, not after it
+        if getattr(args, flag):
+            check_output_path(getattr(args, flag), f"--{flag}")
     if args.plot:
         try:
             import matplotlib  # noqa: F401
@@ -200,12 +213,17 @@ def _do_replay(args: argparse.Namespace) -> int:
             replay = Replay(profiles, args.node_id, _writer_transmit(writer, lambda: replay.last) if writer else None)
             if trace is not None or args.plot:
                 replay.trace_steps(trace, keep=bool(args.plot))
-            _run(replay, args.file)
+            damage = None
+            try:
+                _run(replay, args.file)
+            except DamagedLog as err:
+                if err.frames == 0:
+                    raise
+                damage = err  # judge what could be read, then say where it broke
     except DcdiagError:
         raise
     except (OSError, ValueError, can.CanError) as err:
-        print(f"error: {args.file}: {err}", file=sys.stderr)
-        return EXIT_FAILURE
+        raise DcdiagError(f"{args.file}: {err}") from None
     report = replay.report()
     if args.report:
         Path(args.report).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
@@ -213,9 +231,10 @@ def _do_replay(args: argparse.Namespace) -> int:
         try:
             plot_trace(args.plot, replay.trace)
         except (OSError, ValueError) as err:
-            print(f"error: --plot {args.plot}: {err}", file=sys.stderr)
-            return EXIT_FAILURE
+            raise DcdiagError(f"--plot {args.plot}: {err}") from None
     print("\n".join(summary_lines(report)))
+    if damage is not None:
+        raise DamagedLog(f"{damage}; judged the {damage.frames} frames before it", damage.frames)
     return EXIT_OK
 
 
@@ -228,19 +247,18 @@ def _writer_transmit(writer, clock):
 
 
 def replay_file(replay: Replay, path: str, every: int = 0, progress=None) -> None:
-    """Feed every frame of ``path``: candump .log by our own reader, other formats by python-can's."""
-    if path.endswith(".log"):
-        feed, frames = replay.feed_frame, read_candump(path)
-        for n, frame in enumerate(frames, 1):
+    """Feed every frame of ``path`` (logfiles.read_frames: any format python-can reads).
+
+    A log that breaks (DamagedLog) has what it held before judged first.
+    """
+    feed = replay.feed_frame
+    try:
+        for n, frame in enumerate(read_frames(path), 1):
             feed(*frame)
             if every and n % every == 0:
                 progress(n)
-    else:
-        for n, msg in enumerate(can.LogReader(path), 1):
-            replay.feed(msg)
-            if every and n % every == 0:
-                progress(n)
-    replay.finish()
+    finally:
+        replay.finish()
 
 
 def _run(replay: Replay, path: str) -> None:
@@ -253,11 +271,13 @@ def _run(replay: Replay, path: str) -> None:
 
 
 def summary_lines(report: dict) -> list[str]:
-    lines = [f"{report['frames'].get('received', 0)} frames from {report['first_frame']} to {report['last_frame']} s"]
+    """The report as replay prints it: times to the microsecond of candump, eq. 19 to gamma's digits and one more."""
+    first, last = report["first_frame"], report["last_frame"]
+    lines = [f"{report['frames'].get('received', 0)} frames, {last - first:.6f} s of log from {first:.6f} s"]
     for d in report["drives"]:
         skipped = ", ".join(f"{k} {v}" for k, v in sorted(d["steps_not_evaluated"].items())) or "none"
         lines.append(f"{d['name']} (node {d['node_id']}): {d['steps_evaluated']} steps evaluated, "
-                     f"not evaluated: {skipped}; min eq. 19 {d['minimum_eq19']} (gamma {d['gamma']:g})")
+                     f"not evaluated: {skipped}; min eq. 19 {_eq19_text(d['minimum_eq19'])} (gamma {d['gamma']:g})")
         for f in d["faults"]:
             cleared = f"cleared at +{f['cleared_offset']:.3f} s" if f["cleared"] is not None else "still active"
             lines.append(f"  {f['kind']} raised at +{f['raised_offset']:.3f} s, {cleared}")

@@ -13,9 +13,10 @@ import can
 from ..bus import BUS_FLAG_DESTS, add_bus_arguments, open_bus, settings_from_args
 from ..core.faults import CATALOGUE, FaultSpecError, parse_fault
 from ..core.trajectory import PRESETS
-from . import LOG_CHANNEL, check_log_suffix
+from . import LOG_CHANNEL, check_output_path
 from ..errors import UsageError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK
+from ..logfiles import WRITE_SUFFIXES, check_log_path
 from ..profiles import load_profiles
 from ..simulated_frames import SimulatedDrive, common_step, frames
 from .check import validate_for_the_bus
@@ -41,7 +42,7 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("--seed", type=int, metavar="N", help="seed the sensor noise: the same seed, the same frames")
     parser.add_argument("--trajectory", choices=sorted(PRESETS), help="override every profile's trajectory")
     parser.add_argument("--output", metavar="FILE",
-                        help="write a log file (.log, .asc, .blf), not the bus; without it, the frames go to the "
+                        help="write a log file (.log, .asc, .blf, .csv, .trc, .mf4 with asammdf; each also .gz), not the bus; without it, the frames go to the "
                         "bus of the flags below or python-can's configuration, in real time")
     add_bus_arguments(parser)
     parser.set_defaults(run=_do_simulate)
@@ -67,7 +68,8 @@ def _do_simulate(args: argparse.Namespace) -> int:
     drives = [SimulatedDrive(p, tuple(faults[p.name]), args.trajectory) for p in profiles]
     common_step(drives)
     if args.output:
-        check_log_suffix(args.output, "--output")
+        check_log_path(args.output, "--output", WRITE_SUFFIXES)
+        check_output_path(args.output, "--output")
     if not args.duration > 0:
         raise UsageError(f"--duration must be positive, got {args.duration:g}")
     if args.output and any(name in vars(args) for name in BUS_FLAG_DESTS):
