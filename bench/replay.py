@@ -7,9 +7,11 @@ neighbour's burst of load slows one pass, not the comparison; the first
 warms the page cache for all):
 
 * ``logreader``: python-can's ``LogReader`` alone, a ``can.Message`` a line;
-* ``parser``: replay's own .log parser alone (``candump.read_candump``);
-* ``judging``: replay's judging alone (``Replay.feed_frame``: pipeline,
-  alarms, fault log), fed frames parsed beforehand in chunks, off the clock;
+* ``parser``: replay's own reading of the log alone (``logfiles.read_frames``,
+  which reads a .log by ``candump.read_candump``);
+* ``judging``: replay's judging alone (``Replay.feed_frame`` and ``finish``:
+  log clock, pipeline, alarms, fault log), fed frames parsed beforehand in
+  chunks, off the clock;
 * ``replay``: the two together, as ``dcdiag-daemon replay`` runs them.
 
 "Replay is faster than LogReader" then says what it measures: the parser
@@ -22,9 +24,9 @@ from itertools import islice
 
 import can
 
-from dcdiag_daemon.candump import read_candump
 from dcdiag_daemon.codec import DEFAULT_NODE_ID
 from dcdiag_daemon.commands.replay import Replay, replay_file
+from dcdiag_daemon.logfiles import read_frames
 
 from . import drives
 from .common import Stopwatch, rate, result
@@ -58,9 +60,9 @@ def read_only(frames) -> tuple[int, float]:
 
 
 def judging(path, profiles) -> tuple[int, float]:
-    """Seconds of ``Replay.feed_frame`` over every frame, the parsing between the chunks not counted."""
+    """Seconds of ``Replay.feed_frame`` over every frame and ``finish``, the reading between the chunks not counted."""
     r = Replay(profiles, DEFAULT_NODE_ID)
-    frames = read_candump(str(path))
+    frames = read_frames(str(path))
     seconds = 0.0
     while chunk := list(islice(frames, CHUNK)):
         feed = r.feed_frame
@@ -68,7 +70,9 @@ def judging(path, profiles) -> tuple[int, float]:
             for frame in chunk:
                 feed(*frame)
         seconds += watch.seconds
-    return r.frames, seconds
+    with Stopwatch() as watch:
+        r.finish()  # what the log clock still holds
+    return r.frames, seconds + watch.seconds
 
 
 def replay(path, profiles) -> tuple[int, float, Replay]:
@@ -87,7 +91,7 @@ def run(quick: bool) -> dict:
     counts = {}
     for _ in range(ROUNDS):
         for name, measure in (("logreader", lambda: read_only(lambda: can.LogReader(str(path)))),
-                              ("parser", lambda: read_only(lambda: read_candump(str(path)))),
+                              ("parser", lambda: read_only(lambda: read_frames(str(path)))),
                               ("judging", lambda: judging(path, profiles))):
             counts[name], seconds = measure()
             best[name] = min(best[name], seconds)
