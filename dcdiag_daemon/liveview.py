@@ -26,7 +26,7 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
-from .status import DriveStatus, EventLine, Snapshot, clock_text
+from .status import DriveStatus, EventLine, Snapshot, clock_text, fleet_summary
 
 DASH = "–"  # what a nan (no value) shows as
 SPARK_BLOCKS = "▁▂▃▄▅▆▇█"
@@ -278,7 +278,10 @@ def render(snapshot: Snapshot, events: int = EVENTS_SHOWN) -> StatusView:
 
 
 class FleetView:
-    """Many gateways' snapshots (``monitor --mqtt``): one section each, titled, as the daemon draws itself."""
+    """Many gateways' snapshots (``monitor --mqtt``): a line of the fleet, then one section each, titled,
+    as the daemon draws itself; those in trouble (a fault, the bus or the gateway not up) first, since a
+    terminal shows only as many as fit.
+    """
 
     def __init__(self, sections: Sequence[tuple[str, Snapshot]], events: int = 3):
         self.sections = sections
@@ -287,9 +290,16 @@ class FleetView:
     def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
         if not self.sections:
             yield Text("no gateway heard yet", "dim")
-        for title, snapshot in self.sections:
+            return
+        yield Text(fleet_summary(self.sections), "bold")
+        yield Text()
+        for title, snapshot in sorted(self.sections, key=lambda section: not _in_trouble(section[1])):
             yield StatusView(snapshot, self.events, title)
             yield Text()
+
+
+def _in_trouble(snapshot: Snapshot) -> bool:
+    return snapshot.bus_state != "up" or any(d.active or d.state == "no data" for d in snapshot.drives)
 
 
 # -- on screen ------------------------------------------------------------------

@@ -205,5 +205,14 @@ def summary_line(snapshot: Snapshot) -> str:
     return "; ".join(parts)
 
 
+def fleet_summary(sections: Sequence[tuple[str, Snapshot]]) -> str:
+    """One line of many gateways' snapshots (``monitor --mqtt``): gateways, drives, faults."""
+    drives = [d for _, s in sections for d in s.drives]
+    faults = [f"{title}/{d.name}:{k}" for title, s in sections for d in s.drives for k in d.active]
+    online = sum(1 for _, s in sections if s.bus_state != "offline")
+    return (f"{len(sections)} gateways ({online} online); {len(drives)} drives; "
+            f"{sum(d.steps_judged for d in drives)} steps judged; faults: {', '.join(faults) if faults else 'none'}")
+
+
 def clock_text(wall: float) -> str:
     return time.strftime("%H:%M:%S", time.localtime(wall))

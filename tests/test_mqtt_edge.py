@@ -146,3 +146,11 @@ def test_a_rate_of_zero_and_a_credentials_file_of_one_line_are_refused(tmp_path)
     (tmp_path / "creds").write_text("only-a-user\n")
     with pytest.raises(MqttConfigError, match="password on the second"):
         resolve("mqtt://b", "g", "n", None, None, str(tmp_path / "creds"), tmp_path / "none.conf", environ={})
+
+
+def test_group_and_node_default_to_the_host_name(tmp_path):
+    import socket
+
+    s = resolve("mqtt://b", None, None, None, None, None, tmp_path / "none.conf", environ={})
+    assert s.group == s.node == socket.gethostname()
+    assert s.rate == 1.0 and (s.username, s.password) == (None, None)

@@ -87,3 +87,14 @@ def test_the_live_view_shows_the_publishers_counts_only_where_mqtt_is_on():
                                              "events_stored": 5, "events_lost": 0, "events_historical": 5}))
     assert "mqtt 12 published; 4 dropped; 5 events kept while away, 0 lost, 5 sent as historical" in on
     assert "mqtt" not in text(snapshot(EIGHT[:1]))
+
+
+def test_the_fleet_view_says_the_fleet_in_a_line_and_shows_gateways_in_trouble_first():
+    calm = snapshot(EIGHT[:1])
+    faulty = snapshot((EIGHT[1],))  # y-axis, unidentifiable
+    out = io.StringIO()
+    Console(file=out, width=120, color_system=None).print(FleetView([("plant/a", calm), ("plant/b", faulty)]))
+    text = out.getvalue()
+    assert text.splitlines()[0] == ("2 gateways (2 online); 2 drives; 24000 steps judged; "
+                                    "faults: plant/b/y-axis:unidentifiable")
+    assert text.index("plant/b  bus") < text.index("plant/a  bus")

@@ -21,7 +21,7 @@ from ..liveview import FleetView, LiveView
 from ..reporting import one_line
 from ..sparkplug.settings import add_broker_arguments, subscriber_settings
 from ..status_socket import DEFAULT_RUNTIME_DIRECTORY, SOCKET_NAME, default_socket_path, follow
-from ..status import Snapshot, summary_line
+from ..status import Snapshot, fleet_summary, summary_line
 
 SUMMARY_INTERVAL = 1.0  # s between summary lines off a terminal
 FLEET_REDRAW = 0.25  # s between redraws of the fleet view
@@ -64,15 +64,6 @@ def print_summaries(snapshots: Iterable[Snapshot], stream: TextIO, interval: flo
             printed = now
             stream.write(summary_line(snapshot) + "\n")
             stream.flush()
-
-
-def fleet_summary(sections: list[tuple[str, Snapshot]]) -> str:
-    """One line of the whole fleet: gateways, drives, faults."""
-    drives = [d for _, s in sections for d in s.drives]
-    faults = [f"{title}/{d.name}:{k}" for title, s in sections for d in s.drives for k in d.active]
-    online = sum(1 for _, s in sections if s.bus_state != "offline")
-    return (f"{len(sections)} gateways ({online} online); {len(drives)} drives; "
-            f"{sum(d.steps_judged for d in drives)} steps judged; faults: {', '.join(faults) if faults else 'none'}")
 
 
 def _do_fleet(args: argparse.Namespace) -> int:
