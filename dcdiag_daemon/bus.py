@@ -52,6 +52,10 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> Any:
     """python-can's bus flags, as its own tools spell them, and ``--bus`` for ``-c/--channel``; their group."""
     can.cli.add_bus_arguments(parser, group_title=BUS_FLAGS_TITLE)
     group = parser._action_groups[-1]  # the group python-can has just added: argparse hands out no other handle
+    for action in group._group_actions:
+        if action.dest == "interface":  # not its 23 choices twice in every usage line
+            action.metavar = "INTERFACE"
+            action.help = f"{action.help} One of python-can's (can.VALID_INTERFACES), e.g. socketcan, virtual."
     group.add_argument("--bus", dest="channel", default=argparse.SUPPRESS, metavar="CHANNEL",
                        help="the same as -c/--channel (the name dcdiag gave it first)")
     return group
