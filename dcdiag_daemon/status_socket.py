@@ -23,24 +23,29 @@ than ``max_buffer`` bytes (a suspended or stuck ``monitor``; with the
 kernel's own buffer that is some ten seconds of snapshots of 8 drives) is
 dropped, as is one that has gone.
 
-The lines are Python's JSON: ``NaN`` and ``-Infinity`` stand for the nan and
--inf a snapshot carries (a value not evaluated, a stalled drive), which
-``json.loads`` reads back; a strict JSON reader would need to map them.
+The lines are strict JSON (RFC 8259), which any reader takes: a snapshot's
+nan (a value not evaluated) is ``null``, its infinities (a stalled drive's
+-inf) the strings ``"-inf"`` and ``"inf"``; every line carries
+``"schema": SCHEMA_VERSION``, and a follower refuses a line of another
+version instead of misreading it.  README: The status socket's schema.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import json
+import math
 import logging
 import os
 import socket
 import stat
 from collections.abc import Mapping
+from typing import Any
 from pathlib import Path
 
 from .errors import DcdiagError
-from .status import Snapshot
+from .status import DriveStatus, Snapshot
 
 log = logging.getLogger(__name__)
 
@@ -73,13 +78,59 @@ def default_socket_path(environ: Mapping[str, str] = os.environ) -> Path:
     return Path(first or DEFAULT_RUNTIME_DIRECTORY) / SOCKET_NAME
 
 
+SCHEMA_VERSION = 1
+"""Of the snapshot lines: raised when a field changes meaning or goes, not when one is added."""
+
+
 def encode(snapshot: Snapshot) -> bytes:
-    """One snapshot as one JSON line."""
-    return (json.dumps(snapshot.to_dict(), separators=(",", ":"), ensure_ascii=False) + "\n").encode()
+    """One snapshot as one line of strict JSON."""
+    data = {"schema": SCHEMA_VERSION, **_strict(snapshot.to_dict())}
+    return (json.dumps(data, separators=(",", ":"), ensure_ascii=False, allow_nan=False) + "\n").encode()
 
 
 def decode(line: bytes) -> Snapshot:
-    return Snapshot.from_dict(json.loads(line))
+    """The snapshot of one line; ValueError for a line of another schema version."""
+    data = json.loads(line)
+    if not isinstance(data, dict) or data.pop("schema", None) != SCHEMA_VERSION:
+        raise ValueError(f"not a snapshot of schema version {SCHEMA_VERSION}")
+    return Snapshot.from_dict(_numbers(data, Snapshot))
+
+
+def _strict(value: Any) -> Any:
+    """``value`` with nan as None and the infinities as "inf" and "-inf": no JSON reader refuses it."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    return value
+
+
+_NON_FINITE = {"-inf": -math.inf, "inf": math.inf, None: math.nan}
+
+
+def _float(value: Any) -> float:
+    """A float field's value from its strict JSON; KeyError for anything else."""
+    return value if isinstance(value, (int, float)) else _NON_FINITE[value]
+
+
+def _numbers(data: dict, cls: type) -> dict:
+    """``_strict`` undone for the fields of ``cls`` (Snapshot, DriveStatus) that hold floats."""
+    out = dict(data)
+    for f in dataclasses.fields(cls):
+        if f.name not in out:
+            continue
+        kind, value = str(f.type), out[f.name]  # postponed annotations: the type as written
+        if kind == "float":
+            out[f.name] = _float(value)
+        elif kind == "tuple[float, ...]":
+            out[f.name] = [_float(v) for v in value]
+        elif kind == "dict[str, float]":
+            out[f.name] = {k: _float(v) for k, v in value.items()}
+        elif f.name == "drives":
+            out[f.name] = [_numbers(d, DriveStatus) for d in value]
+    return out
 
 
 class _Client:

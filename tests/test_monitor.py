@@ -6,6 +6,7 @@ subprocess against them.
 
 import argparse
 import io
+import json
 import math
 import os
 import signal
@@ -19,6 +20,7 @@ import time
 import pytest
 from rich.console import Console
 
+from dcdiag_daemon import status_socket
 from dcdiag_daemon.commands import monitor as monitor_command
 from dcdiag_daemon.status_socket import NoDaemon, StatusServer, StatusSocketError, default_socket_path, follow
 from dcdiag_daemon.status import DriveStatus, EventLine, Snapshot, summary_line
@@ -419,3 +421,36 @@ def test_a_client_connecting_right_after_others_left_takes_their_place(path):
             server.publish(snapshot(2))
             assert next(late).frames_per_s == 102.0
         assert server.refused == 0
+
+
+# -- the lines are strict JSON, of a versioned schema ----------------------------------------------------
+
+
+def strict_loads(line: bytes):
+    """json.loads as a strict RFC 8259 reader: NaN, Infinity and -Infinity are no JSON."""
+    def refuse(name):
+        raise ValueError(f"{name} is not JSON")
+    return json.loads(line, parse_constant=refuse)
+
+
+def test_a_snapshot_line_is_strict_json_and_reads_back_with_its_nan_and_inf():
+    stalled = drive("z-axis", 3, value=-math.inf, minimum=-math.inf, det_a=NAN, spark=(0.5, NAN, -math.inf),
+                    detectors={"consistency": math.inf, "limits": 0.25})
+    original = snapshot(2, drives=(drive(), stalled))
+    line = status_socket.encode(original)
+    data = strict_loads(line)  # no NaN, no Infinity
+    assert data["schema"] == status_socket.SCHEMA_VERSION == 1
+    assert data["load_percent"] is None  # nan: no bit rate, no load
+    z = data["drives"][1]
+    assert (z["value"], z["minimum"], z["det_a"], z["spark"]) == ("-inf", "-inf", None, [0.5, None, "-inf"])
+    assert z["detectors"] == {"consistency": "inf", "limits": 0.25}
+    assert z["last_fault_time"] is None  # never a fault: None stays None, not nan
+    assert same(status_socket.decode(line), original)
+
+
+def test_a_line_of_another_schema_is_refused_not_misread():
+    data = strict_loads(status_socket.encode(snapshot(1)))
+    for schema in (2, None):
+        data["schema"] = schema
+        with pytest.raises(ValueError, match="schema version 1"):
+            status_socket.decode(json.dumps(data).encode())
