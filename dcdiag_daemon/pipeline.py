@@ -17,6 +17,7 @@ from .core.assembly import Part, StepAssembler
 from .core.decision import FaultKind
 from .core.diagnosis import DEFAULT_STARTUP_GRACE, DriveDiagnosis, FaultEvent
 from .core.profile import DriveProfile
+from .core.sample import Sample
 
 SYNC_KEY: Final = route_key(SYNC_ID, False)
 
@@ -29,6 +30,8 @@ class Drive:
     assembler: StepAssembler
     diagnosis: DriveDiagnosis
     malformed: Counter = field(default_factory=Counter)
+    samples: list[Sample] | None = None
+    """Every step assembled, kept when set to a list (``identify`` reads a whole log's steps); None live."""
 
 
 @dataclass
@@ -122,6 +125,8 @@ class Pipeline:
         for drive, part in deliveries:
             sample = drive.assembler.on_part(part, values, timestamp)
             if sample is not None:
+                if drive.samples is not None:
+                    drive.samples.append(sample)
                 for event in drive.diagnosis.observe(sample):
                     events.append((drive, event))
         return events

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 import sys
 import textwrap
 import time
@@ -26,9 +25,10 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from ..core.calibration import DEFAULT_DURATION, DEFAULT_RUNS, Calibration, calibrate
 from ..core.gamma_placement import DEFAULT_MARGIN, GAMMA_DIGITS, CalibrationError
 from ..core.profile import Tolerances
-from ..errors import ProfileError, UsageError
+from ..errors import UsageError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK
 from ..parallel import default_workers, process_pool
+from ..profile_edit import rewrite_value, write_checked
 from ..profiles import load_profile
 
 COMMENT_MARKERS = ("# Provisional", "# Chosen by `dcdiag-daemon calibrate`")
@@ -206,65 +206,14 @@ def gamma_comment(cal: Calibration) -> list[str]:
 
 
 def rewrite_gamma(text: str, gamma: float, comment: list[str]) -> str:
-    """``text`` with the value of criterion.gamma replaced and ``comment`` above it.
-
-    The ``gamma:`` line of the block-style ``criterion:`` mapping is edited in
-    place (its inline comment kept); a comment block right above it that
-    starts with one of COMMENT_MARKERS is replaced, any other is kept and the
-    new comment goes below it.  Everything else stays byte for byte.
-    """
-    lines = text.splitlines(keepends=True)
-    start = next((i for i, line in enumerate(lines) if re.match(r"^criterion:[ \t]*(#.*)?$", line.rstrip("\r\n"))),
-                 None)
-    if start is None:
-        raise ValueError("no block-style 'criterion:' line at the top level to edit")
-    gamma_at = None
-    for i in range(start + 1, len(lines)):
-        bare = lines[i].rstrip("\r\n")
-        if bare and not bare[0].isspace() and not bare.startswith("#"):
-            break  # the next top-level key
-        if re.match(r"^[ \t]+gamma:", bare):
-            gamma_at = i
-            break
-    if gamma_at is None:
-        raise ValueError("no 'gamma:' line in the criterion block to edit")
-    line = lines[gamma_at]
-    ending = line[len(line.rstrip("\r\n")):]
-    match = re.match(r"^(?P<head>[ \t]+gamma:[ \t]*)(?P<value>[^#]*?)(?P<tail>[ \t]+#.*)?$", line.rstrip("\r\n"))
-    if match is None or not match.group("value"):
-        raise ValueError(f"cannot read the gamma line {line.strip()!r}")
-    indent = re.match(r"^[ \t]+", line).group(0)
-    new_line = f"{match.group('head')}{gamma:.{GAMMA_DIGITS}g}"
-    tail = match.group("tail")
-    if tail:  # the inline comment stays in its column where the new value leaves room
-        column = len(line.rstrip("\r\n")) - len(tail.lstrip())
-        new_line += " " * max(1, column - len(new_line)) + tail.lstrip()
-    new_line += ending
-    first = gamma_at
-    while first - 1 > start and lines[first - 1].strip().startswith("#") \
-            and lines[first - 1].startswith(indent):
-        first -= 1
-    block = [ln.strip() for ln in lines[first:gamma_at]]
-    if not (block and block[0].startswith(COMMENT_MARKERS)):
-        first = gamma_at  # not ours: keep it
-    new_comment = [f"{indent}{c}{ending or chr(10)}" for c in comment]
-    return "".join(lines[:first] + new_comment + [new_line] + lines[gamma_at + 1:])
+    """``text`` with the value of criterion.gamma replaced and ``comment`` above it (``profile_edit``)."""
+    return rewrite_value(text, "criterion", "gamma", f"{gamma:.{GAMMA_DIGITS}g}", comment, COMMENT_MARKERS)
 
 
 def write_gamma(path: str | Path, cal: Calibration) -> None:
     """Write gamma into the profile file and check that it reads back with only gamma changed."""
-    path = Path(path)
-    before = path.read_text(encoding="utf-8")
-    old = load_profile(path)
-    after = rewrite_gamma(before, cal.gamma, gamma_comment(cal))
-    path.write_text(after, encoding="utf-8")
-    try:
-        new = load_profile(path)
-        if new != replace(old, gamma=cal.gamma):
-            raise ValueError("the profile read back differs in more than gamma")
-    except (ProfileError, ValueError) as err:
-        path.write_text(before, encoding="utf-8")
-        raise ValueError(f"{path}: writing gamma failed, file left as it was: {err}") from None
+    write_checked(path, lambda text: rewrite_gamma(text, cal.gamma, gamma_comment(cal)),
+                  lambda old: replace(old, gamma=cal.gamma), "gamma")
 
 
 # ---------------------------------------------------------------------------

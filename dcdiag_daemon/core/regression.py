@@ -156,6 +156,11 @@ class Window:
             self._open(current, speed, voltage)
             return False
         t, half = self.step, 0.5 * self.step
+        # The trapezoid's own error: a current monotone within the step integrates to between T*I_k and
+        # T*I_k+1, at most T*|dI|/2 from the trapezoid; counted as uniform within that bound.  Where the
+        # current loop moves I within a step this is what down-weights the row, not the sensor.
+        jump = half * (current - self._current_last)
+        self._current_integral_var += jump * jump / 3.0
         self._current_integral += half * (self._current_last + current)
         self._speed_integral += half * (self._speed_last + speed)
         self._voltage_integral += t * self._voltage
