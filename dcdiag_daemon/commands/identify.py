@@ -21,7 +21,7 @@ from pathlib import Path
 import can
 
 from ..codec import load_dbc
-from ..core.decision import Transition
+from ..core.decision import FaultKind, Transition
 from ..core.identification import PARAMETERS, Identification, IdentificationError, Steps, identify, predict
 from ..core.profile import DriveProfile
 from ..errors import DataError, UsageError
@@ -29,7 +29,6 @@ from ..exitcodes import EXIT_OK
 from ..pipeline import Pipeline
 from ..profile_edit import rewrite_value, write_checked
 from ..profiles import load_profile
-from ..status import describe_event
 from ..units import parse_quantity
 from . import check_log_suffix
 from .replay import replay_file
@@ -62,6 +61,12 @@ def add_subparser(subparsers) -> None:
     parser.set_defaults(run=_do_identify)
 
 
+REFUSED = (FaultKind.MEASURING_SYSTEM, FaultKind.LIMIT_EXCEEDED)
+"""Faults that refuse a log: they judge the sensors and the drive's limits.  The others judge the drive
+against the very motor values being identified, which may be far off; a jam is found as a stall
+(``core.identification.longest_stall``)."""
+
+
 class StepRecorder:
     """Fed a log's frames (``replay_file``): the profile's pipeline, its steps kept, its faults noted."""
 
@@ -84,8 +89,8 @@ class StepRecorder:
         if is_error:
             return
         for _drive, event in self.pipeline.on_frame(can_id, data, t, is_extended, is_remote):
-            if event.transition is Transition.RAISE:
-                self.raised.append((t - self.first, describe_event(self.profile, event)[1]))
+            if event.transition is Transition.RAISE and event.kind in REFUSED:
+                self.raised.append((t - self.first, f"{event.kind.label}, metric {event.value:.4g}"))
 
     @property
     def drive(self):

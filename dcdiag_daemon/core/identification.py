@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DataError
+from .criterion import Criterion, Verdict
 from .least_squares import CONFIDENCE, Fit, fit, t_quantile
 from .profile import DriveProfile
 from .regression import ChannelNoise, Window
@@ -210,10 +211,44 @@ def _check_usable(steps: Steps, profile: DriveProfile) -> None:
     if duration < MIN_DURATION:
         raise IdentificationError(f"too short: {duration:.3g} s of steps; identify needs at least "
                                   f"{MIN_DURATION:g} s with moves")
+    stall = longest_stall(steps, profile)
+    if stall is not None:
+        start, length = stall
+        raise IdentificationError(f"a jam or a stall in the log: the drive is commanded to move and stands still "
+                                  f"for {length * profile.step * 1e3:.0f} ms from +{start:.3f} s; identify needs "
+                                  "a run of a serviceable drive")
     fastest = float(np.max(np.abs(steps.speed)))
     if fastest < profile.omega_min:
         raise IdentificationError(f"the drive never moved: the largest |speed| in the log is {fastest:.3g} rad/s, "
                                   f"below omega_min = {profile.omega_min:g} rad/s")
+
+
+def longest_stall(steps: Steps, profile: DriveProfile) -> tuple[float, int] | None:
+    """(start s from the first step, steps) of the longest stall, if it is long enough to raise a fault.
+
+    A step is stalled as eq. 19 judges it (``Criterion.verdict``): commanded
+    to move for two steps and standing still; it depends on no motor value,
+    so an unidentified motor cannot fake it.  A stall counts once it lasts
+    the ``raise_count`` steps that would raise the fault.
+    """
+    criterion = Criterion.from_profile(profile)
+    best, best_start, run, run_start = 0, 0, 0, 0
+    before = None
+    for k, (w, planned, continuous) in enumerate(zip(steps.speed.tolist(), steps.planned_speed.tolist(),
+                                                     steps.continuous.tolist())):
+        if not continuous:
+            before, run = None, 0
+        if criterion.verdict(w, planned, before) is Verdict.STALLED:
+            run_start = k if run == 0 else run_start
+            run += 1
+            if run > best:
+                best, best_start = run, run_start
+        else:
+            run = 0
+        before = planned
+    if best < profile.decision.raise_count:
+        return None
+    return float(steps.time[best_start] - steps.time[0]), best
 
 
 @dataclass(frozen=True)

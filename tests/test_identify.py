@@ -1,0 +1,200 @@
+"""identify: the motor's parameters from a recorded run, against the simulator's true motor."""
+
+import json
+import shutil
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from dcdiag_daemon.core.identification import IdentificationError, Steps, identify
+from dcdiag_daemon.core.simulator import DriveSimulator
+from dcdiag_daemon.core.trajectory import Trajectory, preset, preset_acceleration
+from dcdiag_daemon.profiles import load_profile
+
+from .conftest import DRIVES
+
+X_AXIS = DRIVES / "x-axis.yaml"
+TARGETS = {"R": 0.03, "kE": 0.03, "kM": 0.03, "L": 0.10, "J": 0.10, "kfr": 0.10}  # issue 18
+
+
+def cli(*args, status=0):
+    out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", *args], capture_output=True, text=True, timeout=300)
+    assert out.returncode == status, out.stderr
+    return out
+
+
+def simulated_steps(profile, trajectory, seconds, seed, runs=1):
+    sim = DriveSimulator(profile, trajectory, runs=runs, seed=seed)
+    tel = sim.run(int(round(seconds / profile.step)))
+    return [Steps(tel.time, tel.current[r], tel.speed[r], tel.planned_speed, tel.voltage[r],
+                  np.ones(tel.time.size, dtype=bool)) for r in range(runs)]
+
+
+def cnc(profile, seconds):
+    cycle = preset("cnc", profile)
+    return cycle.repeat(int(np.ceil(seconds / cycle.duration)) + 1)
+
+
+# --- the core, on the simulator's telemetry -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["x-axis", "y-axis", "z-axis"])
+def test_a_cnc_run_identifies_every_parameter_within_the_targets(name):
+    profile = load_profile(DRIVES / f"{name}.yaml")
+    true = profile.motor
+    inside = {n: 0 for n in TARGETS}
+    runs = simulated_steps(profile, cnc(profile, 12.0), 12.0, seed=7, runs=4)
+    for steps in runs:
+        result = identify(steps, profile)
+        for e in result.estimates:
+            truth = getattr(true, e.name)
+            assert e.identified, e.reason
+            assert abs(e.value / truth - 1) <= TARGETS[e.name], e
+            inside[e.name] += abs(e.value - truth) <= e.half_width
+    # the 95 % intervals of the mechanical parameters hold the truth (docs/identify.md has the 100-run figure)
+    assert inside["J"] >= 3 and inside["kfr"] >= 3, inside
+
+
+def test_a_profile_30_percent_off_does_not_move_what_is_found():
+    profile = load_profile(X_AXIS)
+    m = profile.motor
+    off = replace(profile, motor=replace(m, R=1.3 * m.R, L=0.7 * m.L, kE=1.3 * m.kE, kM=0.7 * m.kM, J=1.3 * m.J,
+                                         kfr=0.7 * m.kfr))
+    (steps,) = simulated_steps(profile, cnc(profile, 30.0), 30.0, seed=3)  # the targets are for 30 s of cnc
+    found = identify(steps, off)
+    for e in found.estimates:
+        assert abs(e.value / getattr(m, e.name) - 1) <= TARGETS[e.name], e
+        assert e.profile_value == getattr(off.motor, e.name)
+
+
+def test_a_cruise_at_constant_speed_identifies_neither_j_nor_r_apart_from_ke():
+    profile = load_profile(X_AXIS)
+    w = profile.nominal_speed
+    cruise = Trajectory().ramp_to(w, preset_acceleration(profile)).hold(10.0)
+    (steps,) = simulated_steps(profile, cruise, 6.0, seed=1)
+    after_ramp = steps.time >= 1.0
+    steps = Steps(*(getattr(steps, f)[after_ramp] for f in ("time", "current", "speed", "planned_speed",
+                                                               "voltage", "continuous")))
+    result = identify(steps, profile)
+    j = result.estimate("J")
+    assert not j.identified and "J needs accelerations" in j.reason
+    assert "largest |d omega/dt| in this log is" in j.reason and "ramps of at least" in j.reason
+    r = result.estimate("R")
+    assert not r.identified and "R and kE cannot be told apart at one constant speed" in r.reason
+    assert "J" not in result.identified() and "R" not in result.identified()
+
+
+def test_without_voltage_the_electrical_parameters_and_those_that_need_km_are_not_identified():
+    profile = load_profile(X_AXIS)
+    (steps,) = simulated_steps(profile, cnc(profile, 6.0), 6.0, seed=2)
+    steps = replace(steps, voltage=np.full(len(steps), np.nan))
+    result = identify(steps, profile)
+    for name in ("R", "L", "kE", "kM", "J", "kfr"):
+        e = result.estimate(name)
+        assert not e.identified and "armature voltage" in e.reason, e
+    assert result.identified() == {}
+
+
+def test_bad_logs_are_refused_with_the_reason():
+    profile = load_profile(X_AXIS)
+    (steps,) = simulated_steps(profile, cnc(profile, 4.0), 4.0, seed=2)
+    with pytest.raises(IdentificationError, match="too short: 0.499 s"):
+        identify(Steps(*(getattr(steps, f)[:500] for f in ("time", "current", "speed", "planned_speed",
+                                                              "voltage", "continuous"))), profile)
+    still = replace(steps, speed=np.zeros(len(steps)), planned_speed=np.zeros(len(steps)))
+    with pytest.raises(IdentificationError, match="never moved"):
+        identify(still, profile)
+    broken = steps.speed.copy()
+    broken[100] = np.nan
+    with pytest.raises(IdentificationError, match="not finite"):
+        identify(replace(steps, speed=broken), profile)
+    with pytest.raises(IdentificationError, match="no complete step"):
+        identify(Steps(*(np.array([]),) * 6), profile)
+
+
+# --- the command, on logs that `simulate` writes --------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("identify")
+    shutil.copy(X_AXIS, folder / "x-axis.yaml")
+    shutil.copy(DRIVES / "dcdiag.dbc", folder / "dcdiag.dbc")
+    made = {}
+    for name, extra in (("cnc.log", []), ("cnc.blf", []), ("jam.log", ["--fault", "jam:5Nm@3s-5s"]),
+                        ("short.log", [])):
+        duration = "0.5" if name == "short.log" else "9"
+        cli("simulate", str(folder / "x-axis.yaml"), "--duration", duration, "--seed", "4", "--output",
+            str(folder / name), *extra)
+        made[name] = str(folder / name)
+    return folder, made
+
+
+@pytest.mark.parametrize("log", ["cnc.log", "cnc.blf"])
+def test_identify_prints_every_parameter_and_writes_a_report(logs, log, tmp_path):
+    folder, made = logs
+    report = tmp_path / "r.json"
+    out = cli("identify", made[log], "--profile", str(folder / "x-axis.yaml"), "--report", str(report)).stdout
+    for name in ("R (ohm)", "L (mH)", "kE", "kM", "J", "kfr"):
+        assert name in out
+    data = json.loads(report.read_text())
+    true = load_profile(X_AXIS).motor
+    for name, limit in TARGETS.items():
+        p = data["parameters"][name]
+        assert p["identified"] and abs(p["value"] / getattr(true, name) - 1) <= limit, (name, p)
+    assert "residual rms" in out and "allow" in out
+
+
+def test_write_puts_the_identified_values_into_the_motor_section_and_nothing_else(logs, tmp_path):
+    folder, made = logs
+    profile = tmp_path / "x-axis.yaml"
+    shutil.copy(folder / "dcdiag.dbc", tmp_path / "dcdiag.dbc")
+    text = (folder / "x-axis.yaml").read_text()
+    off = text.replace("R: 0.9 ohm", "R: 1.2 ohm").replace("J: 1.5e-3 kg*m^2", "J: 2.1e-3 kg*m^2")
+    profile.write_text(off)
+    out = cli("identify", made["cnc.log"], "--profile", str(profile), "--write").stdout
+    assert f"into {profile}" in out
+    after = profile.read_text()
+    assert "# Identified by `dcdiag-daemon identify`" in after
+    # outside the motor section, byte for byte; the inline comment on J kept
+    assert after.split("nominal:")[1] == off.split("nominal:")[1]
+    assert after.split("motor:")[0] == off.split("motor:")[0]
+    assert "# rotor plus reduced screw and table" in after
+    written = load_profile(profile).motor
+    assert abs(written.R / 0.9 - 1) < 0.03 and abs(written.J / 1.5e-3 - 1) < 0.1
+    # a second run replaces its own comment
+    cli("identify", made["cnc.log"], "--profile", str(profile), "--write")
+    assert profile.read_text().count("# Identified by") == 1
+    assert cli("check", str(profile)).returncode == 0
+
+
+@pytest.mark.parametrize("log, args, message", [
+    ("jam.log", [], "a jam or a stall in the log"),
+    ("short.log", [], "too short"),
+    ("cnc.log", ["--node", "5"], "none of x-axis's frames (ids 0x185, 0x285)"),
+])
+def test_bad_logs_end_with_one_line_and_65(logs, log, args, message):
+    folder, made = logs
+    out = cli("identify", made[log], "--profile", str(folder / "x-axis.yaml"), *args, status=65)
+    assert message in out.stderr and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_a_missing_log_and_a_damaged_one(logs, tmp_path):
+    folder, _ = logs
+    out = cli("identify", str(tmp_path / "none.log"), "--profile", str(folder / "x-axis.yaml"), status=64)
+    assert "no such file" in out.stderr
+    bad = tmp_path / "bad.log"
+    bad.write_text("not a frame\n")
+    out = cli("identify", str(bad), "--profile", str(folder / "x-axis.yaml"), status=65)
+    assert "not a candump frame" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_plot_draws_a_png(logs, tmp_path):
+    folder, made = logs
+    png = tmp_path / "p.png"
+    cli("identify", made["cnc.log"], "--profile", str(folder / "x-axis.yaml"), "--plot", str(png))
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
