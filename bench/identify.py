@@ -1,0 +1,122 @@
+"""identify: how long 30 s of log take, and how well the simulator's true motors are found.
+
+``run`` (the benchmark of ``python -m bench identify``): a 30 s cnc log of
+the x axis, written by ``simulate``'s encoder as candump .log, read and
+identified as the command does (decode, assemble, judge, fit); target under
+5 s on one core.
+
+``python -m bench.identify --accuracy N``: the figures of docs/identify.md,
+N seeded runs of 30 s of cnc for each of five motors (the three example
+profiles and two of other sizes), the telemetry quantised to the shipped
+DBC's resolution as a log carries it: per parameter the mean and largest
+error, the share within the issue's target (R, kE = kM +-3 %, L, J, kfr
++-10 %) and the share of runs whose 95 % interval holds the true value.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import can
+import numpy as np
+
+from dcdiag_daemon.codec import SHIPPED_DRIVES
+from dcdiag_daemon.commands.identify import noise_floors, read_steps
+from dcdiag_daemon.core.identification import PARAMETERS, Steps, identify
+from dcdiag_daemon.core.profile import Limits, MotorParameters
+from dcdiag_daemon.core.simulator import DriveSimulator
+from dcdiag_daemon.core.trajectory import preset
+from dcdiag_daemon.profiles import load_profile
+from dcdiag_daemon.simulated_frames import SimulatedDrive, frames
+
+from .common import Stopwatch, result
+
+SECONDS = 30.0
+TARGET = 5.0
+TARGETS = {"R": 0.03, "L": 0.10, "kE": 0.03, "kM": 0.03, "J": 0.10, "kfr": 0.10}
+RESOLUTION = {"current": 0.01, "speed": 1e-4, "voltage": 0.01}  # the shipped DBC's signals
+
+
+def run(quick: bool) -> dict:
+    profile = load_profile(SHIPPED_DRIVES / "x-axis.yaml")
+    with tempfile.TemporaryDirectory() as folder:
+        log = str(Path(folder) / "cnc.log")
+        with can.Logger(log) as writer:
+            for t, can_id, data, extended in frames([SimulatedDrive(profile)], SECONDS, seed=1):
+                writer.on_message_received(can.Message(timestamp=t, arbitration_id=can_id, data=data,
+                                                       is_extended_id=extended, channel="vcan0"))
+        with Stopwatch() as read:
+            steps = read_steps(log, profile)
+        with Stopwatch() as fitting:
+            identify(steps, profile, *noise_floors(profile))
+    total = read.seconds + fitting.seconds
+    return result("identify", {"log_seconds": SECONDS, "read_s": round(read.seconds, 3),
+                               "identify_s": round(fitting.seconds, 3), "total_s": round(total, 3)},
+                  f"{SECONDS:g} s of log identified in under {TARGET:g} s", total < TARGET, quick)
+
+
+def motors():
+    """The three example profiles and two of other sizes (a 100 W servo and a 1 kW drive)."""
+    examples = [load_profile(SHIPPED_DRIVES / f"{n}.yaml") for n in ("x-axis", "y-axis", "z-axis")]
+    x = examples[0]
+    servo = replace(x, name="servo-100W", motor=MotorParameters(R=2.4, L=3.6e-3, kE=0.06, kM=0.06, J=3e-5,
+                                                                kfr=2e-6),
+                    nominal_speed=300.0, nominal_voltage=48.0, limits=Limits(current=10.0, voltage=48.0, speed=400.0))
+    large = replace(x, name="drive-1kW", motor=MotorParameters(R=0.25, L=2.5e-3, kE=0.9, kM=0.9, J=2.5e-2,
+                                                               kfr=4e-3),
+                    nominal_speed=120.0, nominal_voltage=140.0, limits=Limits(current=30.0, voltage=150.0, speed=160.0))
+    return examples + [servo, large]
+
+
+def quantised(values: np.ndarray, resolution: float) -> np.ndarray:
+    return np.round(values / resolution) * resolution
+
+
+def accuracy(runs: int, seed: int = 0) -> list[str]:
+    lines = ["| motor | parameter | mean error | largest error | within target | 95 % interval holds the truth |",
+             "|---|---|---|---|---|---|"]
+    floors = (RESOLUTION["current"] / math.sqrt(12.0), RESOLUTION["speed"] / math.sqrt(12.0))
+    for profile in motors():
+        cycle = preset("cnc", profile)
+        trajectory = cycle.repeat(int(math.ceil(SECONDS / cycle.duration)) + 1)
+        n = int(round(SECONDS / profile.step))
+        errors = {p: [] for p in PARAMETERS}
+        held = {p: 0 for p in PARAMETERS}
+        done = 0
+        for first in range(0, runs, 25):
+            batch = min(25, runs - first)
+            tel = DriveSimulator(profile, trajectory, runs=batch, seed=[seed + first + i for i in range(batch)]).run(n)
+            for r in range(batch):
+                steps = Steps(tel.time, quantised(tel.current[r], RESOLUTION["current"]),
+                              quantised(tel.speed[r], RESOLUTION["speed"]), tel.planned_speed,
+                              quantised(tel.voltage[r], RESOLUTION["voltage"]), np.ones(n, dtype=bool))
+                found = identify(steps, profile, *floors)
+                for e in found.estimates:
+                    truth = getattr(profile.motor, e.name)
+                    errors[e.name].append(e.value / truth - 1.0)
+                    held[e.name] += abs(e.value - truth) <= e.half_width
+                done += 1
+        for p in PARAMETERS:
+            err = np.array(errors[p])
+            lines.append(f"| {profile.name} | {p} | {100 * err.mean():+.2f} % | {100 * np.abs(err).max():.2f} % | "
+                         f"{np.mean(np.abs(err) <= TARGETS[p]) * 100:.0f} % | {100 * held[p] / done:.0f} % |")
+        print(f"{profile.name}: {done} runs", file=sys.stderr, flush=True)
+    return lines
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(prog="python -m bench.identify")
+    parser.add_argument("--accuracy", type=int, metavar="N", help="N seeded runs per motor: docs/identify.md's table")
+    args = parser.parse_args()
+    if args.accuracy:
+        started = time.perf_counter()
+        print("\n".join(accuracy(args.accuracy)))
+        print(f"{time.perf_counter() - started:.0f} s", file=sys.stderr)
+    else:
+        print(run(False))
