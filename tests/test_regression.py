@@ -90,7 +90,7 @@ def test_row_variances_match_monte_carlo_of_the_channel_noise():
     # plus a floor)
     rng = np.random.default_rng(1)
     h_i, h_w, floor_i, floor_w = 0.03, 0.02, 0.01, 0.05
-    current = np.linspace(1.0, 5.0, 11)
+    current = np.full(11, 3.0)  # held: the trapezoid is exact for it (its own error term: the next test)
     speed = np.linspace(100.0, 0.0, 11)
     theta_e, theta_m = (0.9, 6.5e-3, 0.3), (200.0, 0.2, 50.0)
     e_res, m_res = [], []
@@ -112,6 +112,16 @@ def test_row_variances_match_monte_carlo_of_the_channel_noise():
         w.push(current[k], speed[k], 0.0)
     assert np.var(e_res) == pytest.approx(w.electrical_variance(theta_e), rel=0.04)
     assert np.var(m_res) == pytest.approx(w.mechanical_variance(theta_m), rel=0.04)
+
+
+def test_a_current_that_steps_within_a_window_counts_the_trapezoids_own_error():
+    # noiseless readings: the only variance is the trapezoid's bound, |dI| T / 2 per step, taken as uniform:
+    # (T dI / 2)^2 / 3 per step, in the mean current (/ span^2), times R^2 in the electrical row
+    w = Window(length=2, step=1e-3)
+    for i in (0.0, 6.0, 6.0):
+        w.push(i, 0.0, 0.0)
+    assert w.electrical_variance((0.9, 6.5e-3, 0.3)) == pytest.approx(0.9**2 * (1e-3 * 6.0 / 2) ** 2 / 3 / (2e-3) ** 2)
+    assert w.mechanical_variance((200.0, 0.2, 0.0)) == pytest.approx(200.0**2 * (1e-3 * 6.0 / 2) ** 2 / 3 / (2e-3) ** 2)
 
 
 # --- recursive least squares ---------------------------------------------------------------------------------

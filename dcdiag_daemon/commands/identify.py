@@ -31,7 +31,7 @@ from ..profile_edit import rewrite_value, write_checked
 from ..profiles import load_profile
 from ..units import parse_quantity
 from . import check_log_suffix
-from .replay import replay_file
+from .replay import Replay, replay_file
 
 COMMENT_MARKER = "# Identified by `dcdiag-daemon identify`"
 COMMENT_WIDTH = 96
@@ -76,9 +76,7 @@ class StepRecorder:
         self.raised: list[tuple[float, str]] = []
         self.first = math.nan
 
-    def feed(self, msg: can.Message) -> None:
-        self.feed_frame(msg.timestamp, msg.arbitration_id, msg.data, msg.is_extended_id, msg.is_remote_frame,
-                        msg.is_error_frame)
+    feed = Replay.feed  # a python-can message as feed_frame's fields, as replay takes it
 
     def feed_frame(self, t: float, can_id: int, data: bytes, is_extended: bool, is_remote: bool,
                    is_error: bool) -> None:
