@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-BENCHMARKS = ("startup", "pipeline", "end_to_end", "replay", "memory", "calibrate", "mqtt")
+BENCHMARKS = ("startup", "pipeline", "end_to_end", "replay", "memory", "calibrate", "mqtt", "identify")
 ROOT = Path(__file__).resolve().parent.parent
 
 

@@ -110,11 +110,44 @@ def accuracy(runs: int, seed: int = 0) -> list[str]:
     return lines
 
 
+def detection(runs: int) -> list[str]:
+    """The detection table of the true x axis against that of a profile 30 % off, identified and recalibrated."""
+    from dcdiag_daemon.core.calibration import calibrate
+    from dcdiag_daemon.parallel import default_workers, process_pool
+
+    true = load_profile(SHIPPED_DRIVES / "x-axis.yaml")
+    m = true.motor
+    off = replace(true, motor=MotorParameters(R=1.3 * m.R, L=0.7 * m.L, kE=1.3 * m.kE, kM=0.7 * m.kM, J=1.3 * m.J,
+                                              kfr=0.7 * m.kfr))
+    cycle = preset("cnc", true)
+    n = int(round(SECONDS / true.step))
+    tel = DriveSimulator(true, cycle.repeat(int(math.ceil(SECONDS / cycle.duration)) + 1), seed=1).run(n)
+    steps = Steps(tel.time, quantised(tel.current[0], RESOLUTION["current"]), quantised(tel.speed[0], RESOLUTION["speed"]),
+                  tel.planned_speed, quantised(tel.voltage[0], RESOLUTION["voltage"]), np.ones(n, dtype=bool))
+    found = identify(steps, off, RESOLUTION["current"] / math.sqrt(12.0), RESOLUTION["speed"] / math.sqrt(12.0))
+    identified = replace(off, motor=replace(off.motor, **found.identified()))
+    pool = process_pool(default_workers())
+    tables = [calibrate(p, runs=runs, seed=0, run_batches=pool) for p in (true, identified)]
+    lines = [f"gamma: true profile {tables[0].gamma:.4g}, identified {tables[1].gamma:.4g}; identified motor: "
+             + ", ".join(f"{k} {v / getattr(m, k) - 1:+.2%}" for k, v in found.identified().items()), "",
+             "| fault | rate, true profile | rate, identified profile | difference |", "|---|---|---|---|"]
+    worst = 0.0
+    for a, b in zip(tables[0].rows, tables[1].rows):
+        worst = max(worst, abs(a.rate - b.rate))
+        lines.append(f"| {a.name} | {100 * a.rate:.0f} % | {100 * b.rate:.0f} % | {100 * (b.rate - a.rate):+.0f} points |")
+    lines.append(f"\nlargest difference: {100 * worst:.0f} points")
+    return lines
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(prog="python -m bench.identify")
     parser.add_argument("--accuracy", type=int, metavar="N", help="N seeded runs per motor: docs/identify.md's table")
+    parser.add_argument("--detection", type=int, metavar="N", help="calibrate's N runs for the true and the "
+                        "identified profile: the detection tables of docs/identify.md")
     args = parser.parse_args()
-    if args.accuracy:
+    if args.detection:
+        print("\n".join(detection(args.detection)))
+    elif args.accuracy:
         started = time.perf_counter()
         print("\n".join(accuracy(args.accuracy)))
         print(f"{time.perf_counter() - started:.0f} s", file=sys.stderr)
