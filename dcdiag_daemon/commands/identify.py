@@ -20,13 +20,13 @@ from pathlib import Path
 
 import can
 
-from ..codec import load_dbc
+from ..codec import DEFAULT_NODE_ID, load_dbc
 from ..core.decision import FaultKind, Transition
 from ..core.identification import PARAMETERS, Identification, IdentificationError, Steps, identify, predict
 from ..core.profile import DriveProfile
 from ..errors import DataError, UsageError
 from ..exitcodes import EXIT_OK
-from ..pipeline import Pipeline
+from ..engine import Observer
 from ..profile_edit import rewrite_value, write_checked
 from ..profiles import load_profile
 from ..units import parse_quantity
@@ -67,32 +67,34 @@ against the very motor values being identified, which may be far off; a jam is f
 (``core.identification.longest_stall``)."""
 
 
-class StepRecorder:
-    """Fed a log's frames (``replay_file``): the profile's pipeline, its steps kept, its faults noted."""
+class Refusals(Observer):
+    """The raises of the faults that refuse a log, with their time from the first frame."""
 
-    def __init__(self, profile: DriveProfile):
-        self.profile = profile
-        self.pipeline: Pipeline | None = None
+    def __init__(self):
         self.raised: list[tuple[float, str]] = []
         self.first = math.nan
 
-    feed = Replay.feed  # a python-can message as feed_frame's fields, as replay takes it
+    def on_fault(self, drive, event, now: float) -> None:
+        if event.transition is Transition.RAISE and event.kind in REFUSED:
+            self.raised.append((now - self.first, f"{event.kind.label}, metric {event.value:.4g}"))
 
-    def feed_frame(self, t: float, can_id: int, data: bytes, is_extended: bool, is_remote: bool,
-                   is_error: bool) -> None:
-        if self.pipeline is None:
-            self.pipeline = Pipeline([self.profile], t)
-            self.pipeline.drives[0].samples = []
-            self.first = t
-        if is_error:
-            return
-        for _drive, event in self.pipeline.on_frame(can_id, data, t, is_extended, is_remote):
-            if event.transition is Transition.RAISE and event.kind in REFUSED:
-                self.raised.append((t - self.first, f"{event.kind.label}, metric {event.value:.4g}"))
+
+class StepRecorder(Replay):
+    """replay of one drive (its log clock, its engine), with every assembled step kept."""
+
+    def __init__(self, profile: DriveProfile):
+        self.refusals = Refusals()
+        super().__init__([profile], DEFAULT_NODE_ID, observers=[self.refusals])
+
+    def _start(self, t: float):
+        engine = super()._start(t)
+        engine.pipeline.drives[0].samples = []
+        self.refusals.first = t
+        return engine
 
     @property
     def drive(self):
-        return self.pipeline.drives[0] if self.pipeline else None
+        return self.engine.pipeline.drives[0] if self.engine else None
 
 
 def with_node(profile: DriveProfile, node: int | None) -> DriveProfile:
@@ -131,12 +133,12 @@ def read_steps(path: str, profile: DriveProfile) -> Steps:
                                   "that are not finite numbers (nan, inf): a drive that sends them is not a "
                                   "serviceable drive to identify")
     if not drive.samples:
-        ids = sorted({route for route in recorder.pipeline.decoder.routes})
+        ids = sorted(recorder.engine.pipeline.decoder.routes)
         raise IdentificationError(f"{path}: none of {profile.name}'s frames (ids "
                                   f"{', '.join(f'{i & 0x1FFFFFFF:#x}' for i in ids)}) make a complete step; "
                                   "is the node id right (--node)?")
-    if recorder.raised:
-        when, what = recorder.raised[0]
+    if recorder.refusals.raised:
+        when, what = recorder.refusals.raised[0]
         raise IdentificationError(f"{path}: the daemon raises a fault in this log at +{when:.3f} s ({what}): "
                                   "identify needs a run of a serviceable drive")
     return Steps.from_samples(drive.samples)
