@@ -26,11 +26,11 @@ from ..core.identification import PARAMETERS, Identification, IdentificationErro
 from ..core.profile import DriveProfile
 from ..errors import DataError, UsageError
 from ..exitcodes import EXIT_OK
+from ..logfiles import READ_SUFFIXES, check_log_path
 from ..engine import Observer
 from ..profile_edit import rewrite_value, write_checked
 from ..profiles import load_profile
 from ..units import parse_quantity
-from . import check_log_suffix
 from .replay import Replay, replay_file
 
 COMMENT_MARKER = "# Identified by `dcdiag-daemon identify`"
@@ -46,7 +46,7 @@ def add_subparser(subparsers) -> None:
         "identify",
         help="estimate a drive's motor parameters from a recorded run",
         description="Estimate R, L, kE, kM, J and kfr of a serviceable drive by least squares over a recorded "
-        "log (candump .log, .asc, .blf), on the electrical and mechanical equations of the paper's model, each "
+        "log (any format replay reads), on the electrical and mechanical equations of the paper's model, each "
         "with its 95 %% interval and a verdict; --write puts the identified values into the profile.",
     )
     parser.add_argument("log", metavar="LOG", help="recorded log of the drive moving")
@@ -289,7 +289,7 @@ def _do_identify(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.profile}: the profile has no frames: layout to read the log with")
     if not Path(args.log).is_file():
         raise UsageError(f"{args.log}: no such file")
-    check_log_suffix(args.log, "log")
+    check_log_path(args.log, "log", READ_SUFFIXES)
     try:
         steps = read_steps(args.log, profile)
     except (OSError, can.CanError) as err:
