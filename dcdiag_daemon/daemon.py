@@ -91,7 +91,7 @@ class Daemon:
                              repeat_interval=options.alarm_repeat, clock=clock)
         self.engine = Engine(pipeline, sender, bus_name, bitrate, now, observers, wall=lambda now: wall())
         self.log_clock = LogClock()
-        self._wall_offset = now - wall()
+        self._wall_offset = self._offset_before = now - wall()
         self.reloader = Reloader(self.hooks.reload) if self.hooks.reload is not None else None
         self._reload_again = False  # asked while one ran: the files may have changed since it read them
         self.bus: can.BusABC | None = None
@@ -140,12 +140,17 @@ class Daemon:
         if self.engine.status.bus_state != "up":
             self._bus_up(now)
         # The frames' stamps moved onto the daemon's clock by the wall clock's offset from it, kept
-        # as it is but for a step (then a frame stamped before the step and read after it is an
-        # outlier, which the log clock ignores): a steady offset keeps the frames' own spacing.
+        # as it is but for a step: a steady offset keeps the frames' own spacing.  The frames stamped
+        # before a step and read after it (a backlog) keep the offset before it: each frame takes
+        # the one that puts it nearer its reading, as no frame comes from the future.
         offset = now - self.wall()
         if abs(offset - self._wall_offset) > WALL_STEP:
-            self._wall_offset = offset
-        t = log_clock.stamp(msg.timestamp + self._wall_offset, msg)
+            self._offset_before, self._wall_offset = self._wall_offset, offset
+        t = msg.timestamp + self._wall_offset
+        before = msg.timestamp + self._offset_before
+        if abs(before - now) < abs(t - now):
+            t = before
+        t = log_clock.stamp(t, msg)
         if t == t:
             self._frame(t, msg, now)
         if log_clock.ready:
