@@ -27,6 +27,17 @@ Parts:
     Then: every drive's last alarm frame on the bus is its clear, the
     history holds no fault raised and not cleared, every alarm heard is a
     fault the history knows, and no history line is unreadable.
+
+``storm``
+    The daemon in process on a scripted bus and a fake monotonic clock: 32
+    drives at 1 kHz (node ids 1-32), three in four stalling and running well
+    on seeded schedules and all of those stalling at once at 1 s; the wall
+    clock the frames are stamped on stepped every 2 s by up to an hour
+    either way; the same profiles reloaded every 3 s.  Then: never more than
+    the rate bound's alarm frames in a second, no fault ever on a drive
+    never stalled, no second raise of an active fault, the faults active on
+    the bus (each drive's last alarm frame) those the history holds active,
+    and no exception.
 """
 
 from __future__ import annotations
@@ -317,10 +328,186 @@ def kill9(kills: int, seed: int) -> dict:
     return {"part": "kill9", "figures": figures, "clean": clean}
 
 
+STORM_PERIOD = (4.0, 8.0)  # s: each stalling drive stalls and runs well for a period drawn from this
+WALL_STEPS_EVERY = 2.0  # s of the campaign between steps of the wall clock, a random size either way
+RELOADS_EVERY = 3.0  # s between reloads of the same profiles (each drive keeps its state)
+SETTLE = 3.0  # s at the end with every drive well
+
+
+def storm_profiles(n: int):
+    from dataclasses import replace
+
+    from dcdiag_daemon.codec import SHIPPED_DRIVES
+    from dcdiag_daemon.profiles import load_profiles
+
+    x = next(p for p in load_profiles([SHIPPED_DRIVES]) if p.name == "x-axis")
+    return [replace(x, name=f"x-axis-{k}", node_id=k, frames=replace(x.frames, id_offset=k)) for k in range(1, n + 1)]
+
+
+class _StormClocks:
+    """A monotonic clock the bus advances, and a wall clock stepped either way on a seeded schedule."""
+
+    def __init__(self, rng: random.Random):
+        self.rng = rng
+        self.mono = 0.0
+        self.wall_offset = 1.75e9
+        self.steps = 0
+        self._next_step = WALL_STEPS_EVERY
+
+    def monotonic(self) -> float:
+        return self.mono
+
+    def wall(self) -> float:
+        return self.mono + self.wall_offset
+
+    def advance(self, t: float) -> None:
+        self.mono = max(self.mono, t)
+        if self.mono >= self._next_step:
+            self._next_step += WALL_STEPS_EVERY
+            self.wall_offset += self.rng.choice((-1, 1)) * self.rng.uniform(1.0, 3600.0)
+            self.steps += 1
+
+
+class _StormBus:
+    """Every drive's frames at 1 kHz on the monotonic clock, stamped on the wall clock; the alarms it is sent."""
+
+    def __init__(self, clocks, profiles, schedule, duration, daemon_ref):
+        import struct
+
+        self.clocks, self.daemon_ref = clocks, daemon_ref
+        self.sent: list[tuple[float, int, int]] = []  # (monotonic time, DriveId, Fault)
+        self._pack = struct.pack
+        self._profiles, self._schedule, self._duration = profiles, schedule, duration
+        self._queue: list = []
+        self._k = 0
+        self._next_reload = RELOADS_EVERY
+        self.reloads = 0
+
+    def _fill(self) -> None:
+        import can
+
+        t = self._k * 1e-3
+        self._k += 1
+        wall = self.clocks.wall()
+        pack = self._pack
+        self._queue.append((t, can.Message(timestamp=wall + (t - self.clocks.mono), arbitration_id=0x080, data=b"",
+                                           is_extended_id=False)))
+        for p in self._profiles:
+            speed = 0.0 if stalled(self._schedule[p.node_id], t) else 100.0
+            stamp = wall + (t - self.clocks.mono)
+            self._queue.append((t, can.Message(timestamp=stamp, arbitration_id=0x180 + p.node_id, is_extended_id=False,
+                                               data=pack("<ii", round(speed * t % 1000 / 1e-4), round(speed / 1e-4)))))
+            self._queue.append((t, can.Message(timestamp=stamp, arbitration_id=0x280 + p.node_id, is_extended_id=False,
+                                               data=pack("<hih", 100, round(100.0 / 1e-4), 3000))))
+        self._queue.reverse()
+
+    def recv(self, timeout=None):
+        if not self._queue:
+            if self._k * 1e-3 >= self._duration:
+                self.daemon_ref[0].stop_requested.set()
+                return None
+            self._fill()
+        t, msg = self._queue.pop()
+        self.clocks.advance(t)
+        if t >= self._next_reload:
+            self._next_reload += RELOADS_EVERY
+            self.daemon_ref[0].reload_requested.set()
+            self.reloads += 1
+        return msg
+
+    def send(self, msg, timeout=None):
+        self.sent.append((self.clocks.mono, msg.data[3], msg.data[4]))  # DriveId, Fault (drives/dcdiag.dbc)
+
+    def set_filters(self, filters):
+        pass
+
+    def shutdown(self):
+        pass
+
+
+def stalled(periods: list[tuple[float, float]], t: float) -> bool:
+    return any(a <= t < b for a, b in periods)
+
+
+def storm(duration: float, seed: int, drives: int = 32) -> dict:
+    """The storm part: ``drives`` drives for ``duration`` s of the campaign's clock."""
+    import tempfile
+    import threading
+    from collections import deque
+
+    from dcdiag_daemon.daemon import Daemon, DaemonOptions, Hooks
+    from dcdiag_daemon.engine import HistoryWriter
+    from dcdiag_daemon.history import FaultHistory
+
+    rng = random.Random(seed)
+    profiles = storm_profiles(drives)
+    schedule: dict[int, list[tuple[float, float]]] = {}
+    well_from = duration - SETTLE  # the last seconds every drive runs well: every fault must clear
+    for p in profiles:
+        periods, t = [], 0.5
+        if p.node_id % 4:  # every fourth drive is never stalled: it must never be alarmed
+            while t < well_from - 1.0:
+                length = rng.uniform(*STORM_PERIOD)
+                periods.append((t, min(t + length, well_from)))
+                t += 2 * length
+        schedule[p.node_id] = periods
+    everyone = 1.0  # the storm: every stalling drive stalls at once here, whatever its schedule
+    for p in profiles:
+        if p.node_id % 4:
+            schedule[p.node_id].append((everyone, everyone + 1.0))
+    clocks = _StormClocks(rng)
+    history = FaultHistory(tempfile.mkdtemp(prefix="dcdiag-storm-"))
+    ref: list = []
+    bus = _StormBus(clocks, profiles, schedule, duration, ref)
+    loaded = threading.Event()
+
+    def reload():
+        loaded.set()
+        return profiles
+
+    daemon = Daemon(lambda ids: bus, Pipeline(profiles, 0.0), "storm", None, DaemonOptions(node_id=0x7E),
+                    Hooks(reload=reload), clock=clocks.monotonic, wall=clocks.wall, observers=[HistoryWriter(history)])
+    ref.append(daemon)
+    with Stopwatch() as watch:
+        daemon.run()
+    records = history.recent(10**6)
+    # the bound: no more than max_rate alarm frames within any second of the monotonic clock
+    window: deque[float] = deque()
+    worst = 0
+    for t, _, _ in bus.sent:
+        window.append(t)
+        while window[0] <= t - 1.0:
+            window.popleft()
+        worst = max(worst, len(window))
+    never_stalled = {p.name for p in profiles if not schedule[p.node_id]}
+    false_alarms = sorted({r.drive for r in records if r.drive in never_stalled})
+    raises = Counter((r.drive, r.fault) for r in records if r.action == "raise")
+    clears = Counter((r.drive, r.fault) for r in records if r.action == "clear")
+    doubled = sorted(k for k in raises if raises[k] - clears[k] > 1)  # a second raise without a clear between
+    # after the last seconds all well: nothing active in the history, every drive's last alarm frame a clear
+    active = sorted({r.drive for r in history.active()})
+    last: dict[int, int] = {}
+    for _, drive_id, fault in bus.sent:
+        last[drive_id] = fault
+    latched = sorted(d for d, f in last.items() if f)
+    counts = daemon.engine.alarms.counts
+    figures = {"seed": seed, "drives": drives, "seconds": duration, "frames": daemon.engine.pipeline.counts.received,
+               "wall_clock_steps": clocks.steps, "reloads": bus.reloads, "alarm_frames": len(bus.sent),
+               "most_alarm_frames_in_a_second": worst, "max_rate": daemon.engine.alarms.max_rate,
+               "raises": sum(raises.values()), "clears": sum(clears.values()), "dropped_backlog": counts.dropped_backlog,
+               "errors": daemon.engine.status.errors, "false_alarms": false_alarms, "second_raises": doubled,
+               "active_in_history_at_end": active, "drives_whose_last_alarm_is_not_a_clear": latched,
+               "frames_per_s": round(rate(daemon.engine.pipeline.counts.received, watch.seconds))}
+    clean = (worst <= daemon.engine.alarms.max_rate and not false_alarms and not doubled and not active and not latched
+             and daemon.engine.status.errors == 0 and bus.reloads > 0 and loaded.is_set())
+    return {"part": "storm", "figures": figures, "clean": clean}
+
+
 PARTS = {
     # name: (function, its size in the long form, in --quick)
     "pipeline_fuzz": (pipeline_fuzz, 1_000_000, 50_000),
     "kill9": (kill9, 24, 3),
+    "storm": (storm, 60.0, 6.0),
 }
 
 

@@ -68,3 +68,13 @@ def test_kill_9_at_random_moments_loses_no_fault_and_leaves_none_latched():
     assert figures["active_in_history_at_end"] == [] and figures["drives_whose_last_alarm_is_not_a_clear"] == []
     assert figures["alarms_heard_unknown_to_the_history"] == [] and figures["unreadable_history_lines"] == 0
     assert line["clean"]
+
+
+def test_a_storm_of_32_drives_with_clock_steps_and_reloads_keeps_the_bound_and_the_state():
+    line = reliability.storm(6.0, seed=5)
+    figures = line["figures"]
+    assert figures["drives"] == 32 and figures["wall_clock_steps"] >= 2 and figures["reloads"] >= 1
+    assert figures["most_alarm_frames_in_a_second"] <= figures["max_rate"] and figures["raises"] >= 24
+    assert figures["false_alarms"] == [] and figures["second_raises"] == [] and figures["errors"] == 0
+    assert figures["active_in_history_at_end"] == [] and figures["drives_whose_last_alarm_is_not_a_clear"] == []
+    assert line["clean"]
