@@ -33,7 +33,9 @@ Parts:
     drives at 1 kHz (node ids 1-32), three in four stalling and running well
     on seeded schedules and all of those stalling at once at 1 s; the wall
     clock the frames are stamped on stepped every 2 s by up to an hour
-    either way; the same profiles reloaded every 3 s.  Then: never more than
+    either way; the same profiles reloaded every 3 s; 16 fuzzed frames a
+    step among the drives' 65 (foreign, remote, malformed: pipeline_fuzz's
+    fuzzer), so ~20 % of what the daemon receives is garbage.  Then: never more than
     the rate bound's alarm frames in a second, no fault ever on a drive
     never stalled, no second raise of an active fault, the faults active on
     the bus (each drive's last alarm frame) those the history holds active,
@@ -87,8 +89,11 @@ class Sent:
 class Fuzzer:
     """Fuzzed frames for ``profiles``, seeded: the same seed gives the same frames."""
 
-    def __init__(self, profiles, seed: int):
+    KINDS = (0, 1, 2, 3, 4)  # foreign, remote, error frame, malformed, the victim's garbage
+
+    def __init__(self, profiles, seed: int, kinds: tuple[int, ...] = KINDS):
         self.rng = random.Random(seed)
+        self.kinds = kinds
         # each drive's own frames, read from the DBC with cantools, not from the daemon's decoder
         self.own_frames: dict[int, tuple[int, int]] = {}  # can id: (drive index, length)
         for index, profile in enumerate(profiles):
@@ -112,7 +117,7 @@ class Fuzzer:
 
     def one(self, t: float) -> Fuzzed:
         rng, sent = self.rng, self.sent
-        kind = rng.randrange(5)
+        kind = rng.choice(self.kinds)
         if kind == 0:  # a foreign frame: an id of nobody here, any length
             sent.foreign += 1
             if rng.random() < 0.5:
@@ -332,6 +337,7 @@ STORM_PERIOD = (4.0, 8.0)  # s: each stalling drive stalls and runs well for a p
 WALL_STEPS_EVERY = 2.0  # s of the campaign between steps of the wall clock, a random size either way
 RELOADS_EVERY = 3.0  # s between reloads of the same profiles (each drive keeps its state)
 SETTLE = 3.0  # s at the end with every drive well
+STORM_FUZZ = 16  # fuzzed frames a step among the 65 of the drives
 
 
 def storm_profiles(n: int):
@@ -371,7 +377,7 @@ class _StormClocks:
 class _StormBus:
     """Every drive's frames at 1 kHz on the monotonic clock, stamped on the wall clock; the alarms it is sent."""
 
-    def __init__(self, clocks, profiles, schedule, duration, daemon_ref):
+    def __init__(self, clocks, profiles, schedule, duration, daemon_ref, seed):
         import struct
 
         self.clocks, self.daemon_ref = clocks, daemon_ref
@@ -382,6 +388,9 @@ class _StormBus:
         self._k = 0
         self._next_reload = RELOADS_EVERY
         self.reloads = 0
+        # foreign, remote and malformed frames among the drives' (no error frames, no garbage of a
+        # drive's own: those may alarm, and the storm checks that no healthy drive is alarmed)
+        self.fuzzer = Fuzzer(profiles, seed, kinds=(0, 1, 3))
 
     def _fill(self) -> None:
         import can
@@ -399,6 +408,10 @@ class _StormBus:
                                                data=pack("<ii", round(speed * t % 1000 / 1e-4), round(speed / 1e-4)))))
             self._queue.append((t, can.Message(timestamp=stamp, arbitration_id=0x280 + p.node_id, is_extended_id=False,
                                                data=pack("<hih", 100, round(100.0 / 1e-4), 3000))))
+        for _ in range(STORM_FUZZ):
+            _, can_id, data, extended, remote, _ = self.fuzzer.one(stamp)
+            self._queue.append((t, can.Message(timestamp=stamp, arbitration_id=can_id, data=data, is_extended_id=extended,
+                                               is_remote_frame=remote, is_fd=len(data) > 8)))
         self._queue.reverse()
 
     def recv(self, timeout=None):
@@ -458,7 +471,7 @@ def storm(duration: float, seed: int, drives: int = 32) -> dict:
     clocks = _StormClocks(rng)
     history = FaultHistory(tempfile.mkdtemp(prefix="dcdiag-storm-"))
     ref: list = []
-    bus = _StormBus(clocks, profiles, schedule, duration, ref)
+    bus = _StormBus(clocks, profiles, schedule, duration, ref, seed)
     loaded = threading.Event()
 
     def reload():
@@ -492,6 +505,8 @@ def storm(duration: float, seed: int, drives: int = 32) -> dict:
     latched = sorted(d for d, f in last.items() if f)
     counts = daemon.engine.alarms.counts
     figures = {"seed": seed, "drives": drives, "seconds": duration, "frames": daemon.engine.pipeline.counts.received,
+               "fuzzed_frames": bus.fuzzer.sent.fuzzed, "malformed": daemon.engine.pipeline.counts.malformed,
+               "malformed_sent": sum(bus.fuzzer.sent.malformed.values()),
                "wall_clock_steps": clocks.steps, "reloads": bus.reloads, "alarm_frames": len(bus.sent),
                "most_alarm_frames_in_a_second": worst, "max_rate": daemon.engine.alarms.max_rate,
                "raises": sum(raises.values()), "clears": sum(clears.values()), "dropped_backlog": counts.dropped_backlog,
@@ -499,6 +514,7 @@ def storm(duration: float, seed: int, drives: int = 32) -> dict:
                "active_in_history_at_end": active, "drives_whose_last_alarm_is_not_a_clear": latched,
                "frames_per_s": round(rate(daemon.engine.pipeline.counts.received, watch.seconds))}
     clean = (worst <= daemon.engine.alarms.max_rate and not false_alarms and not doubled and not active and not latched
+             and figures["malformed"] == figures["malformed_sent"]
              and daemon.engine.status.errors == 0 and bus.reloads > 0 and loaded.is_set())
     return {"part": "storm", "figures": figures, "clean": clean}
 
