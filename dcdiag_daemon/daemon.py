@@ -22,6 +22,7 @@ import can
 from .alarms import AlarmSender
 from .bus import filters_for, transmitter
 from .engine import Engine, Observer
+from .freeze.recorder import FreezeRecorder
 from .logclock import LogClock
 from .errors import BusUnavailable
 from .pipeline import Pipeline
@@ -71,10 +72,12 @@ class Daemon:
     def __init__(self, open_bus: Callable[[list], can.BusABC], pipeline: Pipeline, bus_name: str,
                  bitrate: int | None, options: DaemonOptions, hooks: Hooks | None = None,
                  clock: Callable[[], float] | None = None, link_up: Callable[[], bool | None] = lambda: None,
-                 observers: Iterable[Observer] = (), wall: Callable[[], float] = time.time):
+                 observers: Iterable[Observer] = (), wall: Callable[[], float] = time.time,
+                 freeze: FreezeRecorder | None = None):
         """``link_up()`` tells whether the interface is up where the OS can say (SocketCAN), else None.
 
-        ``observers`` hear every line and fault event (the terminal, the history).
+        ``observers`` hear every line and fault event (the terminal, the history); ``freeze``
+        keeps the frames around every raise (engine.py).
 
         ``clock`` times every period, timeout and rate (default: ``steady_clock``, which no
         step of the wall clock moves); ``wall`` is only for what is recorded or shown, and
@@ -89,7 +92,8 @@ class Daemon:
         now = clock()
         sender = AlarmSender(None, options.node_id, max_rate=options.max_alarm_rate,
                              repeat_interval=options.alarm_repeat, clock=clock)
-        self.engine = Engine(pipeline, sender, bus_name, bitrate, now, observers, wall=lambda now: wall())
+        self.engine = Engine(pipeline, sender, bus_name, bitrate, now, observers, wall=lambda now: wall(),
+                             freeze=freeze)
         self.log_clock = LogClock()
         self._wall_offset = self._offset_before = now - wall()
         self.reloader = Reloader(self.hooks.reload) if self.hooks.reload is not None else None

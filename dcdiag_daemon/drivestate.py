@@ -34,6 +34,7 @@ class DriveView:
     minimum_time: float
     estimates: dict[str, float] = field(default_factory=dict)  # what the detectors estimate of it, KIND/NAME
     carried_over: tuple[FaultKind, ...] = ()  # active before a restart or reload, not judged since
+    freeze_file: str | None = None  # the freeze-frame file of its latest raise, where one is kept
 
     @property
     def name(self) -> str:
@@ -59,7 +60,7 @@ class DriveView:
         return "ok"
 
 
-def view_of(drive: Drive, index: int) -> DriveView:
+def view_of(drive: Drive, index: int, freeze_file: str | None = None) -> DriveView:
     d = drive.diagnosis
     return DriveView(
         index=index, profile=drive.profile, last_sample=d.last_sample, judgement=d.last_judgements[0],
@@ -67,6 +68,6 @@ def view_of(drive: Drive, index: int) -> DriveView:
         window_minimum=d.window_minimum, active=tuple(d.active), silent=d.silent, steps_judged=d.steps_judged,
         not_evaluated=dict(d.not_evaluated), malformed=dict(drive.malformed),
         incomplete_steps=drive.assembler.incomplete, minimum=d.minimum,
-        minimum_time=d.minimum_time, carried_over=tuple(d.carried_over),
+        minimum_time=d.minimum_time, carried_over=tuple(d.carried_over), freeze_file=freeze_file,
         estimates={f"{det.kind.label}/{name}": v for det in d.detectors for name, v in det.estimates().items()},
     )

@@ -2,7 +2,9 @@
 
 Frames and the time go in (``on_frame``, ``tick``); alarm frames (through
 the ``AlarmSender`` it is handed), journal lines and fault events (to its
-observers) and a status snapshot come out.  The live daemon, ``replay`` and
+observers) and a status snapshot come out; with a freeze recorder, the
+frames around every raise of a drive go to a freeze-frame file, which the
+history record of the raise names.  The live daemon, ``replay`` and
 the benchmarks all drive this one object, so a replay says what the daemon
 would have said: the same alarm frames for the same frames.  What is not
 here belongs to a transport: opening and re-opening a bus (daemon.py),
@@ -25,6 +27,7 @@ from .bus import error_frame_kinds
 from .core.decision import FaultKind, Transition
 from .core.diagnosis import FaultEvent
 from .drivestate import DriveView, view_of
+from .freeze.recorder import FreezeRecorder
 from .history import CLEAR, RAISE, FaultHistory, HistoryRecord, utc_timestamp
 from .pipeline import Drive, Pipeline
 from .status import EventLine, Snapshot, StatusTracker, describe_event
@@ -57,17 +60,22 @@ class HistoryWriter(Observer):
             timestamp=utc_timestamp(datetime.fromtimestamp(now, timezone.utc)),
             drive=drive.name, node_id=drive.node_id, fault=event.kind.label,
             action=RAISE if event.transition is Transition.RAISE else CLEAR,
-            metric=event.value, message=describe_event(drive.profile, event)[1]))
+            metric=event.value, message=describe_event(drive.profile, event)[1],
+            freeze=drive.freeze_file if event.transition is Transition.RAISE else None))
 
 
 class Engine:
     def __init__(self, pipeline: Pipeline, alarms: AlarmSender, bus: str, bitrate: int | None, now: float,
-                 observers: Iterable[Observer] = (), wall: Callable[[float], float] = lambda now: now):
+                 observers: Iterable[Observer] = (), wall: Callable[[float], float] = lambda now: now,
+                 freeze: FreezeRecorder | None = None):
         """``wall(now)``: the wall-clock time of the engine's ``now``, for what is recorded or shown
         (lines, the history, the status's time).  Live, ``now`` is a monotonic clock, which no
-        step of the wall clock moves; in a replay both are the log's time."""
+        step of the wall clock moves; in a replay both are the log's time.  ``freeze``: the recorder
+        of freeze frames, made for ``pipeline``'s drives; None keeps none."""
         self.wall = wall
         self.pipeline = pipeline
+        self.freeze = freeze
+        self.freeze_files: list[str | None] = [None] * len(pipeline.drives)  # each drive's latest
         self.alarms = alarms
         self.observers = list(observers)
         self.status = StatusTracker(len(pipeline.drives), bus, bitrate, now)
@@ -87,6 +95,9 @@ class Engine:
             else:
                 if self.bus_off:
                     self._bus_fault(Transition.CLEAR, "frames flow again", now)
+                freeze = self.freeze
+                if freeze is not None:  # before judging: the frame that raises is a "before" frame
+                    freeze.on_frame(can_id, data, timestamp, is_extended, is_remote)
                 events = self.pipeline.on_frame(can_id, data, timestamp, is_extended, is_remote)
                 if events:
                     self._emit(events, now)
@@ -110,6 +121,8 @@ class Engine:
                 events = self.pipeline.check_silence(heard_until)
                 if events:
                     self._emit(events, now)
+                if self.freeze is not None:
+                    self._complete_freeze(heard_until, now)
             if now < self._next_periodic:
                 return False
             self._next_periodic = now + PERIODIC
@@ -138,6 +151,9 @@ class Engine:
             self._emit(gone, now)  # with the old pipeline, which still holds these drives
         self.pipeline = pipeline
         self.status.replace_drives(len(pipeline.drives))
+        self.freeze_files = [None] * len(pipeline.drives)
+        if self.freeze is not None:
+            self.freeze.replace([d.profile for d in pipeline.drives], pipeline.decoder)
 
     def restore(self, records: Iterable[HistoryRecord], now: float) -> list[HistoryRecord]:
         """Carry over the faults a history held active (a restart, even after kill -9).
@@ -171,7 +187,7 @@ class Engine:
             observer.on_line(line)
 
     def drives(self) -> tuple[DriveView, ...]:
-        return tuple(view_of(d, i) for i, d in enumerate(self.pipeline.drives))
+        return tuple(view_of(d, i, self.freeze_files[i]) for i, d in enumerate(self.pipeline.drives))
 
     def snapshot(self, now: float) -> Snapshot:
         return self.status.snapshot(self.wall(now), asdict(self.pipeline.counts), self.drives(),
@@ -220,7 +236,10 @@ class Engine:
             # the history first, then the bus: a kill -9 between them leaves a recorded fault whose
             # alarm a restart sends (carried over), never an alarm the history does not know
             try:
-                view = view_of(drive, drives.index(drive))
+                index = drives.index(drive)
+                if self.freeze is not None and event.transition is Transition.RAISE:
+                    self.freeze_files[index] = self._open_freeze(index, drive, event, now)
+                view = view_of(drive, index, self.freeze_files[index])
                 wall = self.wall(now)
                 line = self.status.fault_event(view, event, wall)
                 for observer in self.observers:
@@ -235,6 +254,26 @@ class Engine:
                 self.alarms.submit(drive.profile.node_id, event, now)
             except Exception as err:  # noqa: BLE001
                 self.caught("sending an alarm", err, f"{drive.profile.name} {event}", now)
+
+
+    def _open_freeze(self, index: int, drive: Drive, event: FaultEvent, now: float) -> str | None:
+        """The freeze-frame file of a raise (the disk refusing is the store's to say); None without one."""
+        try:
+            return self.freeze.on_raise(index, drive.profile.name, event)
+        except Exception as err:  # noqa: BLE001 - evidence is kept where it can be, judging goes on
+            self.caught("keeping freeze frames", err, f"{drive.profile.name} {event}", now)
+            return None
+
+    def _complete_freeze(self, heard_until: float, now: float) -> None:
+        try:
+            self.freeze.poll(heard_until)
+        except Exception as err:  # noqa: BLE001
+            self.caught("keeping freeze frames", err, "", now)
+
+    def close(self) -> None:
+        """At a stop: the freeze frames still open are completed with what they have."""
+        if self.freeze is not None:
+            self.freeze.close()
 
 
 class Callbacks(Observer):

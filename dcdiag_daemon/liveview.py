@@ -256,6 +256,13 @@ def event_lines(events: Sequence[EventLine], shown: int = EVENTS_SHOWN) -> Text:
     return Text("\n", no_wrap=True, overflow="ellipsis").join(lines) if lines else Text("no events yet", "dim")
 
 
+def freeze_lines(files: Sequence[str]) -> Text:
+    """The last freeze-frame files, newest first, under the state directory."""
+    lines = [Text("freeze frames (newest first):", "bold")]
+    lines += [Text(f"  {name}", no_wrap=True, overflow="ellipsis", end="") for name in reversed(files)]
+    return Text("\n", no_wrap=True, overflow="ellipsis").join(lines)
+
+
 class StatusView:
     """A snapshot as a rich renderable that lays itself out for the width it is printed at."""
 
@@ -268,6 +275,8 @@ class StatusView:
         s = self.snapshot
         parts = [header(s, self.title), Text()]
         parts.append(drive_table(s, options.max_width) if s.drives else Text("no drives", "dim"))
+        if s.freeze_files:
+            parts += [Text(), freeze_lines(s.freeze_files)]
         parts += [Text(), event_lines(s.events, self.events)]
         yield Group(*parts)
 

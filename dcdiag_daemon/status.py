@@ -21,6 +21,7 @@ from .drivestate import DriveView
 BITS_PER_FRAME = 118  # an 8-byte 11-bit frame with typical stuffing (can.md)
 SPARK_POINTS = 60
 EVENT_LINES = 12
+FREEZE_FILES = 3  # freeze-frame files a snapshot names
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,7 @@ class Snapshot:
     drives: tuple[DriveStatus, ...]
     events: tuple[EventLine, ...]
     publisher: dict[str, int] = field(default_factory=dict)  # MQTT (sparkplug/edge.py): what it sent, dropped
+    freeze_files: tuple[str, ...] = ()  # the last freeze-frame files written, oldest first
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -85,6 +87,7 @@ class Snapshot:
         data["drives"] = tuple(DriveStatus(**{**d, "active": tuple(d["active"]), "spark": tuple(d["spark"])})
                                for d in data["drives"])
         data["events"] = tuple(EventLine(**e) for e in data["events"])
+        data["freeze_files"] = tuple(data.get("freeze_files", ()))
         return cls(**data)
 
 
@@ -105,6 +108,7 @@ class StatusTracker:
         self.bitrate = bitrate
         self.bus_state = "opening"
         self.events: deque[EventLine] = deque(maxlen=EVENT_LINES)
+        self.freeze_files: deque[str] = deque(maxlen=FREEZE_FILES)
         self.errors = 0
         self.error_frames: dict[str, int] = {}
         self._history = [_DriveHistory() for _ in range(drives)]
@@ -124,6 +128,8 @@ class StatusTracker:
         history = self._history[drive.index]
         history.last_fault = event.kind.label if event.transition is Transition.RAISE else f"{event.kind.label} cleared"
         history.last_fault_time = now
+        if event.transition is Transition.RAISE and drive.freeze_file is not None:
+            self.freeze_files.append(drive.freeze_file)
         return self.add_event(now, *describe_event(drive.profile, event))
 
     def sample(self, now: float, received: int, drives: Sequence[DriveView]) -> None:
@@ -147,6 +153,7 @@ class StatusTracker:
             frames_per_s=self.frames_per_s, frames=frames,
             error_frames=dict(self.error_frames), alarms=alarms, errors=self.errors,
             drives=tuple(_drive_status(d, h) for d, h in zip(drives, self._history)), events=tuple(self.events),
+            freeze_files=tuple(self.freeze_files),
         )
 
 

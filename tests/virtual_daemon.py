@@ -76,17 +76,20 @@ class LiveDaemon:
 
 
 @contextmanager
-def live_daemon(profiles, options: DaemonOptions | None = None, filtered: bool = True, observers=()):
+def live_daemon(profiles, options: DaemonOptions | None = None, filtered: bool = True, observers=(), freeze=None):
     """``filtered``: the daemon's bus filters as it asks; off to let error frames through, which python-can
-    filters by id on the virtual bus (SocketCAN passes them beside the filters)."""
+    filters by id on the virtual bus (SocketCAN passes them beside the filters).  ``freeze(pipeline)``
+    makes the daemon's freeze-frame recorder."""
     channel = f"live-{next(_channels)}"
 
     def open_bus(ids):
         return can.Bus(channel, interface="virtual", can_filters=filters_for(ids) if filtered else None)
 
     settling = Settling()
-    daemon = Daemon(open_bus, Pipeline(profiles, time.time()), channel, None, options or DaemonOptions(node_id=0x7E),
-                    hooks=Hooks(on_tick=settling.on_tick), observers=observers)
+    pipeline = Pipeline(profiles, time.time())
+    daemon = Daemon(open_bus, pipeline, channel, None, options or DaemonOptions(node_id=0x7E),
+                    hooks=Hooks(on_tick=settling.on_tick), observers=observers,
+                    freeze=freeze(pipeline) if freeze else None)
     settling.daemon = daemon
     capture = can.Bus(channel, interface="virtual")
     sender = can.Bus(channel, interface="virtual", preserve_timestamps=True)

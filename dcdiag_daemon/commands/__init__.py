@@ -1,5 +1,6 @@
 """The subcommands of ``dcdiag-daemon``: one module each, with ``add_subparser``."""
 
+import argparse
 import os
 
 from ..errors import UsageError
@@ -17,3 +18,24 @@ def check_output_path(path: str, what: str) -> None:
         raise UsageError(f"{what} {path}: no folder {folder}")
     if not os.access(folder, os.W_OK):
         raise UsageError(f"{what} {path}: the folder {folder} is not writable")
+
+
+def seconds(text: str) -> float:
+    value = float(text)
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected seconds, 0 or more, got {text}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number, 1 or more, got {text}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a number above 0, got {text}")
+    return value

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from contextlib import nullcontext
 from dataclasses import asdict
@@ -24,7 +25,7 @@ from ..core.decision import Transition
 from ..core.diagnosis import FaultEvent
 from ..drivestate import DriveView
 from ..engine import Engine, Observer
-from . import LOG_CHANNEL, check_output_path
+from . import LOG_CHANNEL, check_output_path, seconds
 from .check import validate_for_the_bus
 from ..errors import DcdiagError, UsageError
 from ..exitcodes import EXIT_OK
@@ -33,6 +34,8 @@ from ..logfiles import READ_SUFFIXES, WRITE_SUFFIXES, DamagedLog, check_log_path
 from ..pipeline import Pipeline
 from ..profiles import load_profiles
 from ..status import describe_event
+from ..freeze.recorder import DEFAULT_AFTER, DEFAULT_BEFORE, FreezeRecorder
+from ..freeze.store import FreezeStore
 from ..trace import StepTrace
 from ..traceplot import plot_trace
 
@@ -54,6 +57,13 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("--plot", metavar="FILE.png",
                         help="plot per drive eq. 19 against gamma and each detector's statistic against its "
                         "threshold, faults shaded (needs matplotlib)")
+    parser.add_argument("--freeze-dir", metavar="DIR",
+                        help="write the freeze frames of every raise into DIR, as the daemon does under its "
+                        "state directory (the report names them)")
+    parser.add_argument("--freeze-before", type=seconds, default=DEFAULT_BEFORE, metavar="S",
+                        help=f"with --freeze-dir: S seconds before each raise (default {DEFAULT_BEFORE:g})")
+    parser.add_argument("--freeze-after", type=seconds, default=DEFAULT_AFTER, metavar="S",
+                        help=f"with --freeze-dir: S seconds after it (default {DEFAULT_AFTER:g})")
     parser.add_argument("--node-id", type=lambda t: int(t, 0), default=DEFAULT_NODE_ID, metavar="N",
                         help=f"the daemon's node id for the alarm frames (default {DEFAULT_NODE_ID:#x})")
     parser.set_defaults(run=_do_replay)
@@ -71,7 +81,7 @@ class FaultLog(Observer):
         if event.transition is Transition.RAISE:
             faults.append({"kind": event.kind.label, "raised": now, "raised_offset": now - self.first,
                            "metric": _json_number(event.value), "cleared": None, "cleared_offset": None,
-                           "message": describe_event(drive.profile, event)[1]})
+                           "message": describe_event(drive.profile, event)[1], "freeze": drive.freeze_file})
             return
         for fault in reversed(faults):
             if fault["kind"] == event.kind.label and fault["cleared"] is None:
@@ -93,10 +103,15 @@ class Replay:
         self.clock = LogClock()  # a frame stamped far from its neighbours does not move the time
         self.trace: StepTrace | None = None
         self._trace_to = None  # (stream, keep) of a trace to start with the engine
+        self._freeze_to = None  # (directory, before, after) of freeze frames to keep
 
     def trace_steps(self, stream, keep: bool = False) -> None:
         """Trace every step (``trace.StepTrace``) into ``stream`` (or none), keeping the series with ``keep``."""
         self._trace_to = (stream, keep)
+
+    def freeze_frames(self, directory: str, before: float = DEFAULT_BEFORE, after: float = DEFAULT_AFTER) -> None:
+        """Keep the freeze frames of every raise in ``directory`` (``freeze/``), as the daemon does."""
+        self._freeze_to = (directory, before, after)
 
     @property
     def faults(self) -> list[list[dict]]:
@@ -124,11 +139,14 @@ class Replay:
             clock.ready.clear()
 
     def finish(self) -> None:
-        """The end of the log: the frames the log clock still holds are judged (as outliers)."""
+        """The end of the log: the frames the log clock still holds are judged (as outliers), then the
+        freeze frames still open are completed with what they have."""
         self.clock.release()
         for t, frame in self.clock.ready:
             self._judge(t, *frame)
         self.clock.ready.clear()
+        if self.engine is not None:
+            self.engine.close()
 
     def _judge(self, t: float, can_id: int, data: bytes, is_extended: bool, is_remote: bool, is_error: bool) -> None:
         engine = self.engine
@@ -142,7 +160,16 @@ class Replay:
 
     def _start(self, t: float) -> Engine:
         self.first = self.log.first = t
-        self.engine = Engine(Pipeline(self.profiles, t), self.sender, "replay", None, t, self.observers)
+        pipeline = Pipeline(self.profiles, t)
+        freeze = None
+        if self._freeze_to is not None:
+            directory, before, after = self._freeze_to
+            store = FreezeStore(directory, channel=LOG_CHANNEL,
+                                warn=lambda text: print(f"warning: {text}", file=sys.stderr))
+            store.start()
+            freeze = FreezeRecorder(store, self.profiles, pipeline.decoder, before, after,
+                                    prefix=os.path.join(directory, ""))
+        self.engine = Engine(pipeline, self.sender, "replay", None, t, self.observers, freeze=freeze)
         self.engine.bus_up(t)
         self.engine.status.bus_state = "replay"
         if self._trace_to is not None:
@@ -213,6 +240,8 @@ def _do_replay(args: argparse.Namespace) -> int:
             replay = Replay(profiles, args.node_id, _writer_transmit(writer, lambda: replay.last) if writer else None)
             if trace is not None or args.plot:
                 replay.trace_steps(trace, keep=bool(args.plot))
+            if args.freeze_dir:
+                replay.freeze_frames(args.freeze_dir, args.freeze_before, args.freeze_after)
             damage = None
             try:
                 _run(replay, args.file)
@@ -280,7 +309,8 @@ def summary_lines(report: dict) -> list[str]:
                      f"not evaluated: {skipped}; min eq. 19 {_eq19_text(d['minimum_eq19'])} (gamma {d['gamma']:g})")
         for f in d["faults"]:
             cleared = f"cleared at +{f['cleared_offset']:.3f} s" if f["cleared"] is not None else "still active"
-            lines.append(f"  {f['kind']} raised at +{f['raised_offset']:.3f} s, {cleared}")
+            kept = f"; freeze frames {f['freeze']}" if f.get("freeze") else ""
+            lines.append(f"  {f['kind']} raised at +{f['raised_offset']:.3f} s, {cleared}{kept}")
         if not d["faults"]:
             lines.append("  no fault")
     return lines

@@ -15,7 +15,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from datetime import datetime, timezone
 from pathlib import Path
@@ -37,6 +37,9 @@ from ..daemon import Daemon, DaemonOptions, Hooks, steady_clock
 from ..errors import DcdiagError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK, exit_status
 from ..engine import Callbacks, HistoryWriter
+from . import positive_float, positive_int, seconds
+from ..freeze.recorder import DEFAULT_AFTER, DEFAULT_BEFORE, FreezeRecorder
+from ..freeze.store import DEFAULT_MAX_FILES, DEFAULT_MAX_MB, FREEZE_DIRECTORY, FreezeStore
 from ..history import CLEAR, FaultHistory, HistoryRecord, state_directory, utc_timestamp
 from ..liveview import LiveView
 from ..notify import Notifier, WatchdogPacer
@@ -88,6 +91,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"repeat an active fault's alarm every S seconds (default {DEFAULT_REPEAT_INTERVAL:g})")
     daemon.add_argument("--state-dir", metavar="DIR",
                         help="where the fault history is kept (default: $STATE_DIRECTORY, else /var/lib/dcdiag-daemon)")
+    freeze = parser.add_argument_group("freeze frames (the frames around every raise, under the state directory's "
+                                       "freeze/)")
+    freeze.add_argument("--freeze-before", type=seconds, default=DEFAULT_BEFORE, metavar="S",
+                        help=f"keep S seconds of a drive's frames before each raise (default {DEFAULT_BEFORE:g})")
+    freeze.add_argument("--freeze-after", type=seconds, default=DEFAULT_AFTER, metavar="S",
+                        help=f"and S seconds after it (default {DEFAULT_AFTER:g})")
+    freeze.add_argument("--freeze-max-files", type=positive_int, default=DEFAULT_MAX_FILES, metavar="N",
+                        help=f"keep at most N freeze-frame files, the oldest go first (default {DEFAULT_MAX_FILES})")
+    freeze.add_argument("--freeze-max-mb", type=positive_float, default=DEFAULT_MAX_MB, metavar="MB",
+                        help=f"and at most MB megabytes of them (default {DEFAULT_MAX_MB:g})")
     daemon.add_argument("--status-socket", metavar="PATH",
                         help="where `dcdiag-daemon monitor` connects (default: $RUNTIME_DIRECTORY/status.sock, "
                         "else /run/dcdiag-daemon/status.sock)")
@@ -108,6 +121,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     daemon.add_argument("--demo", action="store_true",
                         help="judge a simulated three-axis machine on python-can's virtual bus (one axis jams); "
                         f"without a terminal and --duration it runs {DEMO_DURATION:g} s")
+
+
+def _open_freeze(args: argparse.Namespace, directory: Path, pipeline: Pipeline, channel: str,
+                 warn: Callable[[str], None]) -> FreezeRecorder:
+    """The freeze-frame recorder under ``directory``/freeze, its store started (``store.removed_parts``)."""
+    store = FreezeStore(directory / FREEZE_DIRECTORY, max_files=args.freeze_max_files,
+                        max_bytes=int(args.freeze_max_mb * 1e6), channel=channel, warn=warn)
+    store.start()
+    return FreezeRecorder(store, [d.profile for d in pipeline.drives], pipeline.decoder,
+                          args.freeze_before, args.freeze_after)
 
 
 def _open_history(directory: Path) -> FaultHistory | None:
@@ -197,9 +220,13 @@ def run_daemon(args: argparse.Namespace) -> int:
         notifier.status(f"configuration error: {message}")
         return exit_status(err)
 
-    history = None
+    history = freeze = None
     if args.state_dir or not args.demo:  # the demo keeps no history unless asked
-        history = _open_history(Path(args.state_dir) if args.state_dir else state_directory())
+        directory = Path(args.state_dir) if args.state_dir else state_directory()
+        history = _open_history(directory)
+        if history is not None:  # kept beside it: the history names the files
+            freeze = _open_freeze(args, directory, pipeline, settings.channel,
+                                  lambda text: daemon.engine.line(daemon.clock(), 4, f"FREEZE {text}"))
     status_server = _open_status_server(args, plain)
     # With a live view on the terminal the event lines are inside it, not scrolled on stderr.
     live = None if plain else LiveView(Console(stderr=True))
@@ -246,11 +273,14 @@ def run_daemon(args: argparse.Namespace) -> int:
                             max_alarm_rate=args.max_alarm_rate, alarm_repeat=args.alarm_repeat)
     link_up = (lambda: link_is_up(settings.channel)) if settings.interface == "socketcan" else (lambda: None)
     daemon = Daemon(lambda ids: open_bus(settings, ids), pipeline, settings.describe(), settings.bitrate,
-                    options, hooks, clock=clock, link_up=link_up, observers=observers)
+                    options, hooks, clock=clock, link_up=link_up, observers=observers, freeze=freeze)
     if history is not None:
         for old in history.recent(HISTORY_LINES):
             daemon.engine.status.add_event(start, 6, f"history {old.timestamp} {old.action.upper()} {old.drive} "
                                            f"{old.fault}")
+    if freeze is not None and freeze.store.removed_parts:
+        daemon.engine.line(start, 5, f"FREEZE removed {freeze.store.removed_parts} incomplete freeze-frame "
+                           f"file(s) a crash left in {freeze.store.directory}")
     if not compiled():  # installed without a C compiler: it judges the same, at about 3 x the CPU a frame
         daemon.engine.line(start, 4, "NOTE the per-frame path runs as plain Python, not compiled at install "
                            "(README: The compiled per-frame path)")
@@ -304,6 +334,7 @@ def run_daemon(args: argparse.Namespace) -> int:
             player_stop.set()
             player.join()
             player_bus.shutdown()
+        daemon.engine.close()  # the freeze frames still open, completed with what they have
         if history is not None:
             history.close()
     if machine is not None or duration is not None:

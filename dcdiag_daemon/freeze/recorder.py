@@ -23,12 +23,15 @@ DEFAULT_AFTER = 1.0  # s after it
 
 class FreezeRecorder:
     def __init__(self, store: FreezeStore, profiles: Sequence[DriveProfile], decoder: FrameDecoder,
-                 before: float = DEFAULT_BEFORE, after: float = DEFAULT_AFTER):
+                 before: float = DEFAULT_BEFORE, after: float = DEFAULT_AFTER, prefix: str = f"{FREEZE_DIRECTORY}/"):
+        """``prefix`` goes before a file's name in what ``on_raise`` returns: the state directory's
+        ``freeze/`` for the history, which names the files relative to the state directory."""
         if before < 0 or after < 0:
             raise ValueError(f"--freeze-before and --freeze-after must be >= 0 s, got {before:g} and {after:g}")
         self.store = store
         self.before = before
         self.after = after
+        self.prefix = prefix
         self.capture = FreezeCapture(profiles, decoder, before, after)
         self.on_frame = self.capture.on_frame
 
@@ -39,7 +42,7 @@ class FreezeRecorder:
         self.on_frame = self.capture.on_frame
 
     def on_raise(self, drive: int, name: str, event: FaultEvent) -> str | None:
-        """Open the freeze-frame file of a raise of ``drive`` (its index); its path under the state directory.
+        """Open the freeze-frame file of a raise of ``drive`` (its index); its name after ``prefix``.
 
         None where the disk refused (said once by the store).
         """
@@ -48,7 +51,7 @@ class FreezeRecorder:
         if not self.store.begin(file, before):
             self.capture.discard(file)
             return None
-        return f"{FREEZE_DIRECTORY}/{file}"
+        return self.prefix + file
 
     def poll(self, now: float) -> None:
         """Complete the windows that ended before ``now`` (the frames' clock)."""

@@ -61,6 +61,7 @@ class FreezeStore:
         self.written = 0  # files completed
         self.dropped = 0  # captures the disk refused
         self.removed = 0  # files removed to stay within the bounds
+        self.removed_parts = 0  # .part files a crash left, removed by start()
         self._kept: deque[tuple[str, int]] = deque()  # (name, size) of the complete files, oldest first
         self._bytes = 0
         self._writing: dict[str, tuple[int, int]] = {}  # name -> (fd of its .part file, bytes written)
@@ -84,7 +85,9 @@ class FreezeStore:
                         complete.append((entry.name, entry.stat().st_size))
         except OSError as err:
             self._refused(err)
+            self.removed_parts = removed
             return removed
+        self.removed_parts = removed
         complete.sort()
         self._kept = deque(complete)
         self._bytes = sum(size for _, size in complete)

@@ -1,0 +1,114 @@
+"""Freeze frames end to end: every fault kind a drive raises gets a file, and replaying the file with
+the same profile raises the same fault at the same moment.
+
+The frames are those of tests/test_engine.py, which raise every fault kind (eq. 19, the measuring
+system, a limit, no data, and the bus, which is no drive's: no file, and no history record).  Once through
+``replay`` of their candump log, once through a live daemon on python-can's virtual bus with its
+history; the freeze files are read back by ``replay`` and by python-can's candump reader.
+"""
+
+import json
+import subprocess
+import sys
+import time
+
+import can
+import pytest
+
+from dcdiag_daemon.commands.replay import Replay, replay_file
+from dcdiag_daemon.core.decision import FaultKind, Transition
+from dcdiag_daemon.engine import PERIODIC, Callbacks, HistoryWriter
+from dcdiag_daemon.freeze.recorder import FreezeRecorder
+from dcdiag_daemon.freeze.store import FreezeStore
+from dcdiag_daemon.history import FaultHistory
+from dcdiag_daemon.profiles import load_profiles
+
+from .conftest import DRIVES
+from .test_engine import candump_line, every_fault_log, play_in_real_time, timed
+from .virtual_daemon import live_daemon
+
+PROFILES = load_profiles([DRIVES / "x-axis.yaml"])
+DRIVE_KINDS = {FaultKind.UNIDENTIFIABLE, FaultKind.MEASURING_SYSTEM, FaultKind.LIMIT_EXCEEDED, FaultKind.NO_DATA}
+T0 = 1_797_170_000.0
+BEFORE, AFTER = 2.0, 1.0
+
+
+def raises_of(observed):
+    return [(event.kind, event.time) for drive, event, now in observed if event.transition is Transition.RAISE]
+
+
+def replayed(path, freeze_dir=None):
+    """(kind, time) of each raise replaying ``path`` (as the daemon's pipeline times them), and the report."""
+    seen = []
+    replay = Replay(PROFILES, 0x7E, observers=[Callbacks(on_fault=lambda *a: seen.append(a))])
+    if freeze_dir is not None:
+        replay.freeze_frames(str(freeze_dir), BEFORE, AFTER)
+    replay_file(replay, str(path))
+    replay.finish()
+    return raises_of(seen), replay.report()
+
+
+def same_moment(kind, a, b):
+    """Exactly, for a detector's raise (its step's time); no data is checked every PERIODIC s of the frames'
+    clock, from the first frame on, and a file starts later than the log did."""
+    return a == b if kind is not FaultKind.NO_DATA else abs(a - b) <= PERIODIC + 1e-9
+
+
+def assert_each_file_raises_its_fault(files):
+    """``files``: (path, kind, time of the raise it was written for)."""
+    for path, kind, raised in files:
+        again, _ = replayed(path)
+        assert any(k is kind and same_moment(kind, t, raised) for k, t in again), (path, kind, raised, again)
+        frames = list(can.CanutilsLogReader(str(path)))
+        assert frames[0].timestamp >= raised - BEFORE - 1e-6 and frames[-1].timestamp <= raised + AFTER + 1e-6
+        assert {m.arbitration_id for m in frames} <= {0x080, 0x181, 0x281}  # the x-axis's COB-IDs and SYNC
+
+
+def test_replay_keeps_a_file_per_raise_that_replays_to_the_same_fault(tmp_path):
+    log = tmp_path / "every-fault.log"
+    log.write_text("".join(candump_line(m) for m in timed(every_fault_log(PROFILES[0]), T0)), encoding="ascii")
+    raises, report = replayed(log, tmp_path / "freeze")
+    assert {k for k, _ in raises} == DRIVE_KINDS  # the bus fault (bus-off) is no drive's: no file, no record
+    faults = report["drives"][0]["faults"]
+    assert {FaultKind[f["kind"].upper()] for f in faults} == DRIVE_KINDS
+    files = []
+    for fault in faults:
+        path = tmp_path / "freeze" / fault["freeze"].rsplit("/", 1)[1]
+        assert path.is_file() and fault["freeze"] == str(path)
+        kind = FaultKind[fault["kind"].upper()]
+        [raised] = [t for k, t in raises if k is kind and abs(t - fault["raised"]) < 2e-3]
+        files.append((path, kind, raised))
+    assert len({p for p, _, _ in files}) == len(files) == len(list((tmp_path / "freeze").iterdir()))
+    assert_each_file_raises_its_fault(files)
+
+
+def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name(tmp_path):
+    seen = []
+    store = FreezeStore(tmp_path / "freeze", channel="vcan0")
+    store.start()
+    history = FaultHistory(tmp_path)
+    observers = [Callbacks(on_fault=lambda *a: seen.append(a)), HistoryWriter(history)]
+
+    def recorder(pipeline):
+        return FreezeRecorder(store, PROFILES, pipeline.decoder, BEFORE, AFTER)
+
+    with live_daemon(PROFILES, filtered=False, observers=observers, freeze=recorder) as live:
+        play_in_real_time(live, timed(every_fault_log(PROFILES[0]), time.time() + 0.5))
+        live.daemon.engine.close()  # as the daemon does at a stop: the last windows complete with what they have
+    history.close()
+    raises = raises_of(seen)
+    assert {k for k, _ in raises} == DRIVE_KINDS  # the bus fault (bus-off) is no drive's: no file, no record
+    records = [r for r in FaultHistory(tmp_path).recent(100) if r.action == "raise"]
+    assert sorted(r.fault for r in records) == sorted(k.label for k in DRIVE_KINDS)
+    assert all(r.freeze is not None for r in records)
+    files = []
+    for record in records:
+        kind = FaultKind[record.fault.upper()]
+        [raised] = [t for k, t in raises if k is kind]
+        files.append((tmp_path / record.freeze, kind, raised))
+    assert_each_file_raises_its_fault(files)
+    out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "faults", "--state-dir", str(tmp_path), "--json"],
+                         capture_output=True, text=True, timeout=60)
+    listed = json.loads(out.stdout)
+    assert [(f["fault"], f["freeze"], f["freeze_kept"]) for f in listed] == \
+        [(r.fault, r.freeze, True) for r in records]
