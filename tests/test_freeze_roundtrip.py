@@ -112,3 +112,29 @@ def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name
     listed = json.loads(out.stdout)
     assert [(f["fault"], f["freeze"], f["freeze_kept"]) for f in listed] == \
         [(r.fault, r.freeze, True) for r in records]
+
+
+def test_kill_9_of_the_daemon_while_a_freeze_frame_is_written(tmp_path):
+    """The demo's jam raises; the daemon is killed while that raise's file is still a .part; the history
+    stays parseable, and the next start removes the .part and says so."""
+    import signal
+
+    command = [sys.executable, "-m", "dcdiag_daemon", "--demo", "--no-tui", "--state-dir", str(tmp_path)]
+    daemon = subprocess.Popen(command + ["--duration", "60"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        # the raise: its file opened (a .part), then its history record appended
+        while not (list((tmp_path / "freeze").glob("*.part")) and FaultHistory(tmp_path).recent(1)) \
+                and time.monotonic() < deadline:
+            time.sleep(0.01)
+        daemon.send_signal(signal.SIGKILL)
+        daemon.wait(timeout=10)
+    finally:
+        daemon.kill()
+        daemon.stderr.close()
+    [part] = (tmp_path / "freeze").glob("*.part")
+    [record] = FaultHistory(tmp_path).recent(10)
+    assert record.action == "raise" and record.freeze == f"freeze/{part.name[:-len('.part')]}"
+    again = subprocess.run(command + ["--duration", "1"], capture_output=True, text=True, timeout=60)
+    assert "FREEZE removed 1 incomplete freeze-frame file(s) a crash left in" in again.stderr
+    assert not list((tmp_path / "freeze").glob("*.part"))
