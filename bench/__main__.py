@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 BENCHMARKS = ("startup", "pipeline", "end_to_end", "replay", "memory", "calibrate", "mqtt", "identify")
+FREEZE_OPTION = ("pipeline", "memory")  # the benchmarks that take --freeze
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -28,6 +29,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("names", nargs="*", metavar="NAME",
                         help=f"benchmarks to run (default: all): {', '.join(BENCHMARKS)}")
     parser.add_argument("--quick", action="store_true", help="smaller runs: all of them within a minute")
+    parser.add_argument("--freeze", action="store_true",
+                        help="pipeline and memory with freeze frames kept (memory: in a fault storm)")
     parser.add_argument("--child", metavar="NAME", help=argparse.SUPPRESS)  # one benchmark, in this process
     args = parser.parse_args(argv)
     unknown = set(args.names) - set(BENCHMARKS)
@@ -35,13 +38,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"no benchmark {', '.join(sorted(unknown))}; there are {', '.join(BENCHMARKS)}")
     if args.child:
         module = importlib.import_module(f"bench.{args.child}")
-        print(json.dumps(module.run(args.quick)), flush=True)
+        extra = {"freeze": True} if args.freeze and args.child in FREEZE_OPTION else {}
+        print(json.dumps(module.run(args.quick, **extra)), flush=True)
         return 0
     names = args.names or BENCHMARKS
     failed = 0
     started = time.perf_counter()
     for name in names:
-        command = [sys.executable, "-m", "bench", "--child", name] + (["--quick"] if args.quick else [])
+        command = [sys.executable, "-m", "bench", "--child", name] + (["--quick"] if args.quick else []) + \
+            (["--freeze"] if args.freeze else [])
         child = subprocess.run(command, cwd=ROOT, stdout=subprocess.PIPE, text=True)
         lines = child.stdout.strip().splitlines()
         if child.returncode != 0 or not lines:

@@ -25,6 +25,8 @@ from dcdiag_daemon.alarms import AlarmSender
 from dcdiag_daemon.codec import DEFAULT_NODE_ID, SHIPPED_DRIVES
 from dcdiag_daemon.core.profile import DriveProfile
 from dcdiag_daemon.engine import Engine
+from dcdiag_daemon.freeze.recorder import FreezeRecorder
+from dcdiag_daemon.freeze.store import FreezeStore
 from dcdiag_daemon.pipeline import Pipeline
 from dcdiag_daemon.profiles import load_profiles
 from dcdiag_daemon.simulated_frames import Frame, FrameSource, SimulatedDrive
@@ -51,9 +53,32 @@ def eight_drives(**changes) -> list[DriveProfile]:
     return profiles
 
 
-def engine(profiles, start: float = 0.0) -> Engine:
-    """The daemon's event engine on ``profiles``, its alarm frames going nowhere (listen-only)."""
-    return Engine(Pipeline(profiles, start), AlarmSender(None, DEFAULT_NODE_ID), "bench", None, start)
+def engine(profiles, start: float = 0.0, freeze_dir: str | None = None) -> Engine:
+    """The daemon's event engine on ``profiles``, its alarm frames going nowhere (listen-only);
+    with ``freeze_dir``, keeping freeze frames there as the daemon does (its default bounds)."""
+    pipeline = Pipeline(profiles, start)
+    freeze = None
+    if freeze_dir is not None:
+        store = FreezeStore(freeze_dir)
+        store.start()
+        freeze = FreezeRecorder(store, profiles, pipeline.decoder)
+    return Engine(pipeline, AlarmSender(None, DEFAULT_NODE_ID), "bench", None, start, freeze=freeze)
+
+
+STORM_AT, STORM_SILENCE = 1.0, 0.1  # s into each repeat of the block, and how long a drive is silent then
+
+
+def storm(frames: Iterator[Frame]) -> Iterator[Frame]:
+    """A fault storm: in each repeat of the block (every 3 s) one drive, the next each time, sends
+    nothing for ``STORM_SILENCE`` s while SYNC goes on: "no data" raised, and cleared, every 3 s."""
+    period = (BLOCK_STEPS + GAP_STEPS) * 1e-3
+    for frame in frames:
+        t, can_id = frame[0], frame[1]
+        repeat, into = divmod(t, period)
+        if STORM_AT <= into < STORM_AT + STORM_SILENCE and can_id & 0x7F == int(repeat) % N_DRIVES + 1 \
+                and can_id & ~0x7F in (0x180, 0x280):
+            continue
+        yield frame
 
 
 def cache_path(name: str) -> Path:

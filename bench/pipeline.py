@@ -14,6 +14,7 @@ the filters.
 from __future__ import annotations
 
 import math
+import tempfile
 import threading
 
 import can
@@ -37,6 +38,20 @@ def pipeline_rate(profiles, frames) -> float:
     with Stopwatch() as watch:
         for t, can_id, data, extended in frames:
             on_frame(t, can_id, data, extended, False, False, t)
+    return rate(len(frames), watch.seconds)
+
+
+def freeze_rate(profiles, frames) -> float:
+    """The same with freeze frames kept (files in a temporary folder) and the engine's tick at every
+    frame, as replay calls it (it completes the freeze windows; the daemon calls it as often)."""
+    with tempfile.TemporaryDirectory() as folder:
+        engine = drives.engine(profiles, freeze_dir=folder)
+        on_frame, tick = engine.on_frame, engine.tick
+        with Stopwatch() as watch:
+            for t, can_id, data, extended in frames:
+                on_frame(t, can_id, data, extended, False, False, t)
+                tick(t, t)
+            engine.close()
     return rate(len(frames), watch.seconds)
 
 
@@ -78,15 +93,18 @@ def estimator_us_per_step(profile, steps: int) -> float:
     return 1e6 * best / steps
 
 
-def run(quick: bool) -> dict:
+def run(quick: bool, freeze: bool = False) -> dict:
+    """``freeze``: also with freeze frames kept (``freeze_rate``); the target then holds for both."""
     profiles = drives.eight_drives()
     frames = list(drives.stream(200_000 if quick else 1_000_000))
     bus_frames = frames[:50_000 if quick else 200_000]
     filters = filters_for(Pipeline(profiles, 0.0).decoder.filter_ids())
     # interleaved, best of each: a neighbour's burst of load slows one run, not the comparison
-    best = dict.fromkeys(("pipeline", "threaded", "one_thread", "one_thread_unfiltered"), 0.0)
+    best = dict.fromkeys(("pipeline", "freeze", "threaded", "one_thread", "one_thread_unfiltered"), 0.0)
     for _ in range(2 if quick else 3):
         best["pipeline"] = max(best["pipeline"], pipeline_rate(profiles, frames))
+        if freeze:
+            best["freeze"] = max(best["freeze"], freeze_rate(profiles, frames))
         best["threaded"] = max(best["threaded"], virtual_bus_rate(bus_frames, filters, threaded=True))
         best["one_thread"] = max(best["one_thread"], virtual_bus_rate(bus_frames, filters, threaded=False))
         best["one_thread_unfiltered"] = max(best["one_thread_unfiltered"],
@@ -99,5 +117,13 @@ def run(quick: bool) -> dict:
                "virtual_bus_one_thread_unfiltered_frames_per_s": round(best["one_thread_unfiltered"]),
                "ratio": round(ratio, 2), "ratio_to_one_thread": round(best["pipeline"] / best["one_thread"], 2),
                "estimator_us_per_step": round(estimator_us_per_step(profiles[0], 3000 if quick else 20_000), 3)}
-    return result("pipeline", figures, f"pipeline >= {TARGET_RATIO:g} x the virtual bus's send -> receive rate",
-                  ratio >= TARGET_RATIO, quick)
+    passed = ratio >= TARGET_RATIO
+    if freeze:
+        freeze_ratio = best["freeze"] / best["threaded"]
+        figures.update({"with_freeze_frames_per_s": round(best["freeze"]),
+                        "with_freeze_us_per_frame": round(1e6 / best["freeze"], 3),
+                        "with_freeze_ratio": round(freeze_ratio, 2)})
+        passed = passed and freeze_ratio >= TARGET_RATIO
+    target = f"pipeline{' (and with freeze frames)' if freeze else ''} >= {TARGET_RATIO:g} x the virtual bus's " \
+        "send -> receive rate"
+    return result("pipeline", figures, target, passed, quick)

@@ -76,6 +76,8 @@ class Engine:
         self.pipeline = pipeline
         self.freeze = freeze
         self.freeze_files: list[str | None] = [None] * len(pipeline.drives)  # each drive's latest
+        if freeze is not None:
+            pipeline.capture = freeze.capture  # the pipeline keeps the frames, in the lookup it makes anyway
         self.alarms = alarms
         self.observers = list(observers)
         self.status = StatusTracker(len(pipeline.drives), bus, bitrate, now)
@@ -95,9 +97,6 @@ class Engine:
             else:
                 if self.bus_off:
                     self._bus_fault(Transition.CLEAR, "frames flow again", now)
-                freeze = self.freeze
-                if freeze is not None:  # before judging: the frame that raises is a "before" frame
-                    freeze.on_frame(can_id, data, timestamp, is_extended, is_remote)
                 events = self.pipeline.on_frame(can_id, data, timestamp, is_extended, is_remote)
                 if events:
                     self._emit(events, now)
@@ -154,6 +153,7 @@ class Engine:
         self.freeze_files = [None] * len(pipeline.drives)
         if self.freeze is not None:
             self.freeze.replace([d.profile for d in pipeline.drives], pipeline.decoder)
+            pipeline.capture = self.freeze.capture
 
     def restore(self, records: Iterable[HistoryRecord], now: float) -> list[HistoryRecord]:
         """Carry over the faults a history held active (a restart, even after kill -9).

@@ -18,6 +18,7 @@ from .core.decision import FaultKind
 from .core.diagnosis import DEFAULT_STARTUP_GRACE, DriveDiagnosis, FaultEvent
 from .core.profile import DriveProfile
 from .core.sample import Sample
+from .freeze.capture import FreezeCapture
 
 SYNC_KEY: Final = route_key(SYNC_ID, False)
 
@@ -75,6 +76,9 @@ class Pipeline:
         # per frame id, its route and, per drive it feeds (in the drives' order), that drive's part of the frame
         self._routes = {key: (route, self._deliveries(route)) for key, route in self.decoder.routes.items()}
         self._sync_assemblers = [self.drives[i].assembler for i in self.decoder.sync_drives]
+        # freeze frames (freeze/capture.py): every frame of a drive kept before it is judged, so that the
+        # frame that raises a fault is among those before the raise; None keeps none
+        self.capture: FreezeCapture | None = None
 
     @staticmethod
     def _drive(profile: DriveProfile, start_time: float, startup_grace: float) -> Drive:
@@ -99,6 +103,9 @@ class Pipeline:
         """One received data or remote frame; error frames go to ``on_error_frame``."""
         self.counts.received += 1
         key = route_key(can_id, is_extended)
+        capture = self.capture
+        if capture is not None:
+            capture.keep(key, can_id, data, timestamp, is_extended, is_remote)
         entry = self._routes.get(key)
         if entry is None:
             if key == SYNC_KEY and self._sync_assemblers:

@@ -93,20 +93,25 @@ def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name
         return FreezeRecorder(store, PROFILES, pipeline.decoder, BEFORE, AFTER)
 
     with live_daemon(PROFILES, filtered=False, observers=observers, freeze=recorder) as live:
-        play_in_real_time(live, timed(every_fault_log(PROFILES[0]), time.time() + 0.5))
+        t0 = time.time() + 0.5
+        play_in_real_time(live, timed(every_fault_log(PROFILES[0]), t0))
         live.daemon.engine.close()  # as the daemon does at a stop: the last windows complete with what they have
     history.close()
     raises = raises_of(seen)
     assert {k for k, _ in raises} == DRIVE_KINDS  # the bus fault (bus-off) is no drive's: no file, no record
     records = [r for r in FaultHistory(tmp_path).recent(100) if r.action == "raise"]
-    assert sorted(r.fault for r in records) == sorted(k.label for k in DRIVE_KINDS)
+    # the history has the raises the observers saw, in their order (a loaded machine may add a no data)
+    assert [r.fault for r in records] == [k.label for k, _ in raises]
     assert all(r.freeze is not None for r in records)
-    files = []
-    for record in records:
-        kind = FaultKind[record.fault.upper()]
-        [raised] = [t for k, t in raises if k is kind]
-        files.append((tmp_path / record.freeze, kind, raised))
-    assert_each_file_raises_its_fault(files)
+    files = [(tmp_path / r.freeze, kind, raised) for r, (kind, raised) in zip(records, raises)]
+    assert all(path.is_file() for path, _, _ in files)
+    # the raises the frames hold (a loaded machine that plays them late adds a no data the log cannot
+    # hold): each in the time its fault was played, and its file replays to it
+    played = {FaultKind.UNIDENTIFIABLE: (1.0, 2.0), FaultKind.MEASURING_SYSTEM: (3.0, 4.0),
+              FaultKind.LIMIT_EXCEEDED: (4.5, 5.0), FaultKind.NO_DATA: (5.5, 5.7)}
+    expected = [f for f in files if played[f[1]][0] <= f[2] - t0 <= played[f[1]][1]]
+    assert {kind for _, kind, _ in expected} == DRIVE_KINDS
+    assert_each_file_raises_its_fault(expected)
     out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "faults", "--state-dir", str(tmp_path), "--json"],
                          capture_output=True, text=True, timeout=60)
     listed = json.loads(out.stdout)

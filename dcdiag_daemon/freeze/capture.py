@@ -20,7 +20,7 @@ import math
 from collections.abc import Sequence
 from typing import Final, Union
 
-from ..codec import EXTENDED, SYNC_ID, FrameDecoder, route_key
+from ..codec import SYNC_ID, FrameDecoder, route_key
 from ..core.profile import DriveProfile
 
 Frame = tuple[float, int, Union[bytes, bytearray], bool, bool]  # timestamp, id, data, extended, remote
@@ -49,10 +49,13 @@ class FrameRing:
     def __init__(self, capacity: int):
         self.capacity = capacity
         self._frames: list[Frame | None] = [None] * capacity
+        self._next = 0  # the slot of the next frame: count modulo capacity, kept without a division
         self.count = 0
 
     def append(self, frame: Frame) -> None:
-        self._frames[self.count % self.capacity] = frame
+        slot = self._next
+        self._frames[slot] = frame
+        self._next = slot + 1 if slot + 1 < self.capacity else 0
         self.count += 1
 
     def since(self, first: int, start: float = -math.inf, end: float = math.inf) -> list[Frame]:
@@ -97,7 +100,12 @@ class FreezeCapture:
     def on_frame(self, can_id: int, data: bytes | bytearray, timestamp: float, is_extended: bool = False,
                  is_remote: bool = False) -> None:
         """One received frame, before the pipeline judges it; frames of no drive are not kept."""
-        rings = self._by_key.get(can_id | EXTENDED if is_extended else can_id)
+        self.keep(route_key(can_id, is_extended), can_id, data, timestamp, is_extended, is_remote)
+
+    def keep(self, key: int, can_id: int, data: bytes | bytearray, timestamp: float, is_extended: bool,
+             is_remote: bool) -> None:
+        """``on_frame`` for a caller that has the frame's ``codec.route_key`` already (the pipeline)."""
+        rings = self._by_key.get(key)
         if rings is not None:
             frame = (timestamp, can_id, data, is_extended, is_remote)
             for ring in rings:

@@ -33,7 +33,7 @@ class FreezeRecorder:
         self.after = after
         self.prefix = prefix
         self.capture = FreezeCapture(profiles, decoder, before, after)
-        self.on_frame = self.capture.on_frame
+        self.on_frame = self.capture.on_frame  # or the pipeline's keeping (Pipeline.capture), as the engine does
 
     def replace(self, profiles: Sequence[DriveProfile], decoder: FrameDecoder) -> None:
         """New profiles (a reload): the open windows are completed with what they have, the rings start anew."""
