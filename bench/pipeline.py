@@ -20,6 +20,7 @@ import threading
 import can
 
 from dcdiag_daemon.bus import filters_for
+from dcdiag_daemon.engine import PERIODIC
 from dcdiag_daemon.core.estimator import StateEstimator
 from dcdiag_daemon.core.sample import Sample
 from dcdiag_daemon.core.simulator import DriveSimulator
@@ -42,15 +43,18 @@ def pipeline_rate(profiles, frames) -> float:
 
 
 def freeze_rate(profiles, frames) -> float:
-    """The same with freeze frames kept (files in a temporary folder) and the engine's tick at every
-    frame, as replay calls it (it completes the freeze windows; the daemon calls it as often)."""
+    """The same with freeze frames kept (files in a temporary folder), and the engine's tick, which
+    completes the freeze windows, every ``PERIODIC`` s of the frames' clock, as often as it does that."""
     with tempfile.TemporaryDirectory() as folder:
         engine = drives.engine(profiles, freeze_dir=folder)
         on_frame, tick = engine.on_frame, engine.tick
+        due = -math.inf
         with Stopwatch() as watch:
             for t, can_id, data, extended in frames:
                 on_frame(t, can_id, data, extended, False, False, t)
-                tick(t, t)
+                if t >= due:
+                    due = t + PERIODIC
+                    tick(t, t)
             engine.close()
     return rate(len(frames), watch.seconds)
 
