@@ -37,8 +37,9 @@ def run(quick: bool, freeze: bool = False) -> dict:
     with tempfile.TemporaryDirectory() as folder:
         engine = drives.engine(drives.eight_drives(), freeze_dir=folder if freeze else None)
         on_frame, tick = engine.on_frame, engine.tick
-        events = Counter()  # by kind: constant memory
-        engine.observers.append(Callbacks(on_fault=lambda drive, event, now: events.update((event.kind,))))
+        events = Counter()  # by kind and raise or clear: constant memory
+        engine.observers.append(Callbacks(on_fault=lambda drive, event, now: events.update(
+            ((event.kind.label, event.transition.value),))))
         drives.block()  # loaded before the first reading: the cached frames are the feed's, not the pipeline's
         marks = {}
         frames = drives.storm(drives.stream(total)) if freeze else drives.stream(total)
@@ -56,7 +57,7 @@ def run(quick: bool, freeze: bool = False) -> dict:
         store = engine.freeze.store if engine.freeze else None
         figures = {"frames": n, f"rss_after_{EARLY}_kib": marks[EARLY], f"rss_after_{total}_kib": marks[total],
                    "growth_mb": round((marks[total] - marks[EARLY]) / 1024, 2), "events": sum(events.values()),
-                   "raises_by_kind": {k.label: v for k, v in events.items()},
+                   "raises_by_kind": {kind: n for (kind, transition), n in events.items() if transition == "raise"},
                    "steps_judged": sum(d.steps_judged for d in engine.drives())}
         if store is not None:
             figures.update({"freeze_files_written": store.written, "freeze_files_removed": store.removed,

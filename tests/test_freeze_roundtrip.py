@@ -7,13 +7,14 @@ system, a limit, no data, and the bus, which is no drive's: no file, and no hist
 history; the freeze files are read back by ``replay`` and by python-can's candump reader.
 """
 
+import io
 import json
 import subprocess
 import sys
 import time
 
 import can
-import pytest
+from rich.console import Console
 
 from dcdiag_daemon.commands.replay import Replay, replay_file
 from dcdiag_daemon.core.decision import FaultKind, Transition
@@ -21,7 +22,9 @@ from dcdiag_daemon.engine import PERIODIC, Callbacks, HistoryWriter
 from dcdiag_daemon.freeze.recorder import FreezeRecorder
 from dcdiag_daemon.freeze.store import FreezeStore
 from dcdiag_daemon.history import FaultHistory
+from dcdiag_daemon.liveview import render
 from dcdiag_daemon.profiles import load_profiles
+from dcdiag_daemon.status import Snapshot
 
 from .conftest import DRIVES
 from .test_engine import candump_line, every_fault_log, play_in_real_time, timed
@@ -96,6 +99,7 @@ def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name
         t0 = time.time() + 0.5
         play_in_real_time(live, timed(every_fault_log(PROFILES[0]), t0))
         live.daemon.engine.close()  # as the daemon does at a stop: the last windows complete with what they have
+        snapshot = live.daemon.engine.snapshot(time.time())
     history.close()
     raises = raises_of(seen)
     assert {k for k, _ in raises} == DRIVE_KINDS  # the bus fault (bus-off) is no drive's: no file, no record
@@ -103,14 +107,24 @@ def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name
     # the history has the raises the observers saw, in their order (a loaded machine may add a no data)
     assert [r.fault for r in records] == [k.label for k, _ in raises]
     assert all(r.freeze is not None for r in records)
+    # the live view and monitor (the snapshot as the status socket sends it) show the last three
+    assert snapshot.freeze_files == tuple(r.freeze for r in records[-3:])
+    sent = Snapshot.from_dict(json.loads(json.dumps(snapshot.to_dict(), allow_nan=True)))
+    assert sent.freeze_files == snapshot.freeze_files
+    console = Console(width=200, record=True, file=io.StringIO())
+    console.print(render(sent))
+    shown = console.export_text()
+    assert all(r.freeze in shown for r in records[-3:]) and "freeze frames (newest first):" in shown
     files = [(tmp_path / r.freeze, kind, raised) for r, (kind, raised) in zip(records, raises)]
     assert all(path.is_file() for path, _, _ in files)
-    # the raises the frames hold (a loaded machine that plays them late adds a no data the log cannot
-    # hold): each in the time its fault was played, and its file replays to it
+    # the detectors' raises, each in the time its fault was played, and its file replays to it.  "No data"
+    # is left to the replay test above: here the frames are sent by a thread of this process, which a
+    # loaded machine starves, and a daemon that hears nothing for a while says "no data" on its own
+    # clock, as it should, at moments no log holds
     played = {FaultKind.UNIDENTIFIABLE: (1.0, 2.0), FaultKind.MEASURING_SYSTEM: (3.0, 4.0),
-              FaultKind.LIMIT_EXCEEDED: (4.5, 5.0), FaultKind.NO_DATA: (5.5, 5.7)}
-    expected = [f for f in files if played[f[1]][0] <= f[2] - t0 <= played[f[1]][1]]
-    assert {kind for _, kind, _ in expected} == DRIVE_KINDS
+              FaultKind.LIMIT_EXCEEDED: (4.5, 5.0)}
+    expected = [f for f in files if f[1] in played and played[f[1]][0] <= f[2] - t0 <= played[f[1]][1]]
+    assert {kind for _, kind, _ in expected} == set(played), [(k, t - t0) for _, k, t in files]
     assert_each_file_raises_its_fault(expected)
     out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "faults", "--state-dir", str(tmp_path), "--json"],
                          capture_output=True, text=True, timeout=60)
