@@ -52,9 +52,10 @@ def replayed(path, freeze_dir=None):
 
 
 def same_moment(kind, a, b):
-    """Exactly, for a detector's raise (its step's time); no data is checked every PERIODIC s of the frames'
-    clock, from the first frame on, and a file starts later than the log did."""
-    return a == b if kind is not FaultKind.NO_DATA else abs(a - b) <= PERIODIC + 1e-9
+    """For a detector's raise, its step's time to the microsecond a candump file keeps (the daemon's own
+    times have more digits); no data is checked every PERIODIC s of the frames' clock, from the first
+    frame on, and a file starts later than the log did."""
+    return abs(a - b) <= 1e-6 if kind is not FaultKind.NO_DATA else abs(a - b) <= PERIODIC + 1e-6
 
 
 def assert_each_file_raises_its_fault(files):
