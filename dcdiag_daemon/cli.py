@@ -12,7 +12,7 @@ import os
 import sys
 
 from . import __version__, compiled
-from .commands import calibrate, check, faults, figure1, identify, monitor, profile, replay, run, simulate
+from .commands import calibrate, check, dbc, faults, figure1, identify, monitor, profile, replay, run, simulate
 from .errors import DcdiagError, UsageError
 from .exitcodes import EXIT_OK, exit_status
 from .reporting import one_line, under_journal
@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_arguments(parser)
     parser.set_defaults(run=run.run_daemon)
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
-    for command in (check, figure1, simulate, replay, monitor, faults, calibrate, identify, profile):
+    for command in (check, dbc, figure1, simulate, replay, monitor, faults, calibrate, identify, profile):
         command.add_subparser(subparsers)
     return parser
 

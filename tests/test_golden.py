@@ -71,7 +71,7 @@ def test_replay_of_a_jam(tmp_path):
     assert_golden("replay.txt", normalised(made.stdout + out.stdout, tmp_path))
 
 
-@pytest.mark.parametrize("command", ["", "check", "replay", "simulate", "monitor", "calibrate", "figure1"])
+@pytest.mark.parametrize("command", ["", "check", "dbc", "replay", "simulate", "monitor", "calibrate", "figure1"])
 def test_help(command):
     out = run(*([command] if command else []), "--help")
     assert out.returncode == 0 and out.stderr == ""
