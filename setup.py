@@ -34,6 +34,7 @@ COMPILED = [
     "dcdiag_daemon/core/detectors/consistency.py",
     "dcdiag_daemon/core/detectors/identifiability.py",
     "dcdiag_daemon/core/detectors/limits.py",
+    "dcdiag_daemon/core/detectors/residual.py",
 ]
 
 

@@ -28,6 +28,7 @@ class FaultKind(IntEnum):
     LIMIT_EXCEEDED = 3  # a technical limit of the drive (current, voltage, speed)
     NO_DATA = 4  # the drive's frames stopped
     BUS = 5  # the bus itself is down or in error
+    RESIDUAL = 6  # the readings left the drive's model: the state estimator's innovations (chi-square)
 
     @property
     def label(self) -> str:

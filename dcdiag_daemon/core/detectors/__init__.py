@@ -47,5 +47,10 @@ def default_detectors(profile: DriveProfile, estimator: StateEstimator | None = 
     from .consistency import ConsistencyDetector
     from .identifiability import IdentifiabilityDetector
     from .limits import LimitDetector
+    from .residual import ResidualDetector
 
-    return [IdentifiabilityDetector(profile, estimator), ConsistencyDetector(profile), LimitDetector(profile)]
+    detectors: list[Detector] = [IdentifiabilityDetector(profile, estimator), ConsistencyDetector(profile),
+                                 LimitDetector(profile)]
+    if estimator is not None:
+        detectors.append(ResidualDetector(profile, estimator))
+    return detectors

@@ -1,0 +1,79 @@
+"""The residual detector: the chi-square threshold, no raise on serviceable drives, sensor faults caught."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from dcdiag_daemon.core.calibration_runs import draw_motor, run_trajectory
+from dcdiag_daemon.core.decision import FaultKind, Transition
+from dcdiag_daemon.core.detectors.residual import WINDOW, ResidualDetector, chi_square_quantile
+from dcdiag_daemon.core.diagnosis import DriveDiagnosis
+from dcdiag_daemon.core.estimator import StateEstimator
+from dcdiag_daemon.core.faults import parse_fault
+from dcdiag_daemon.core.profile import MotorParameters
+from dcdiag_daemon.core.sample import Sample
+from dcdiag_daemon.core.simulator import DriveSimulator
+from dcdiag_daemon.profiles import load_profile
+
+from .conftest import DRIVES
+
+
+def test_chi_square_quantile_against_the_table():
+    # chi-square tables (e.g. NIST/SEMATECH e-Handbook 1.3.6.7.4): 100 dof, upper 0.001: 149.449;
+    # 50 dof, upper 0.01: 76.154 (the normal quantiles 3.0902 and 2.3263)
+    assert chi_square_quantile(100, 3.0902) == pytest.approx(149.449, rel=1e-3)
+    assert chi_square_quantile(50, 2.3263) == pytest.approx(76.154, rel=2e-3)
+
+
+def simulated(profile_name, runs, seconds, faults=(), seed=9):
+    profile = replace(load_profile(DRIVES / f"{profile_name}.yaml"), frames=None)
+    rng = np.random.default_rng(seed)
+    motors = [draw_motor(profile.tolerances, profile.motor, rng) for _ in range(runs)]
+    true = MotorParameters(**{f: np.array([getattr(m, f) for m in motors]) for f in ("R", "L", "kE", "kM", "J", "kfr")})
+    sim = DriveSimulator(profile, run_trajectory(profile, seconds), runs=runs, true_motor=true, seed=seed,
+                         faults=faults)
+    return profile, sim.run(int(round(seconds / profile.step)))
+
+
+def events(profile, tel, run):
+    diagnosis = DriveDiagnosis(profile, 0.0)
+    out = []
+    for k in range(tel.time.size):
+        out += diagnosis.observe(Sample(tel.time[k], tel.current[run, k], tel.speed[run, k], tel.position[run, k],
+                                        tel.planned_speed[k], tel.voltage[run, k]))
+    return out
+
+
+@pytest.mark.parametrize("name", ["x-axis", "z-axis"])
+def test_serviceable_drives_within_their_bands_raise_nothing(name):
+    profile, tel = simulated(name, runs=2, seconds=10.0)
+    for run in range(2):
+        assert events(profile, tel, run) == []
+
+
+@pytest.mark.parametrize("spec, within", [("speed-sensor:dropout@2s", 0.02), ("current-sensor:dropout@2s", 0.02),
+                                          ("speed-sensor:gain:x1.05@2s", 0.15)])
+def test_sensor_faults_on_a_moving_axis_raise_residual(spec, within):
+    profile, tel = simulated("x-axis", runs=1, seconds=2.5, faults=[parse_fault(spec)])
+    # at 2 s the cnc cycle's x axis cruises back at -150 rad/s
+    raises = [e for e in events(profile, tel, 0) if e.kind is FaultKind.RESIDUAL and e.transition is Transition.RAISE]
+    assert raises and 2.0 <= raises[0].time <= 2.0 + within and raises[0].value > 1.0
+
+
+def test_a_missing_reading_starts_the_window_afresh():
+    profile = replace(load_profile(DRIVES / "x-axis.yaml"), frames=None)
+    estimator = StateEstimator(profile)
+    detector = ResidualDetector(profile, estimator)
+    readings = [Sample(k * 1e-3, 1.0, 100.0, 0.1 * k, 100.0, 30.9) for k in range(WINDOW + 2)]
+    for s in readings:
+        estimator.update(s)
+        judgement = detector.judge(s)
+    assert judgement.passed is not None  # the window filled
+    gap = Sample(0.06, 1.0, math.nan, 6.0, 100.0, 30.9)
+    estimator.update(gap)
+    assert detector.judge(gap).passed is None
+    after = Sample(0.061, 1.0, 100.0, 6.1, 100.0, 30.9)
+    estimator.update(after)
+    assert detector.judge(after).reason == "filling"
