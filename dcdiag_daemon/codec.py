@@ -155,6 +155,8 @@ class FrameDecoder:
 
     def __init__(self, profiles: Sequence[DriveProfile]):
         wanted: dict[int, tuple[Any, list[Target], list[Any]]] = {}
+        self.resolutions: list[dict[str, float]] = [{} for _ in profiles]
+        """Per drive, role -> the step between two values its signal can carry (its DBC scale; 0 for a float)."""
         self.sync_drives = tuple(i for i, p in enumerate(profiles) if p.frames and p.frames.sync)
         for index, profile in enumerate(profiles):
             layout = profile.frames
@@ -196,6 +198,7 @@ class FrameDecoder:
                 minimum = -math.inf if signal.minimum is None else float(signal.minimum)
                 maximum = math.inf if signal.maximum is None else float(signal.maximum)
                 entry[1].append(Target(index, role, minimum, maximum))
+                self.resolutions[index][role] = 0.0 if signal.is_float else abs(float(signal.scale))
                 entry[2].append(signal)
         self.routes: dict[int, Route] = {}
         for key, (message, targets, signals) in wanted.items():

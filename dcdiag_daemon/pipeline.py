@@ -16,11 +16,13 @@ from .codec import SYNC_ID, FrameDecoder, MalformedFrame, Payload, Route, route_
 from .core.assembly import Part, StepAssembler
 from .core.decision import FaultKind
 from .core.diagnosis import DEFAULT_STARTUP_GRACE, DriveDiagnosis, FaultEvent
+from .core.estimator import Resolution
 from .core.profile import DriveProfile
 from .core.sample import Sample
 from .freeze.capture import FreezeCapture
 
 SYNC_KEY: Final = route_key(SYNC_ID, False)
+RESOLVED: Final = ("current", "speed", "position", "voltage")  # the roles whose rounding the state estimator knows
 
 
 @dataclass
@@ -61,12 +63,12 @@ class Pipeline:
         old = {(d.profile.name, d.profile.node_id): d for d in previous.drives} if previous is not None else {}
         self.drives: list[Drive] = []
         self.to_clear: list[tuple[Drive, FaultKind]] = []  # (a drive of previous, a fault of it)
-        for p in profiles:
+        for p, resolution in zip(profiles, self.decoder.resolutions):
             before = old.pop((p.name, p.node_id), None)
             if before is not None and before.profile == p:
                 self.drives.append(before)
                 continue
-            drive = self._drive(p, start_time, startup_grace)
+            drive = self._drive(p, start_time, startup_grace, resolution)
             if before is not None:
                 self.to_clear += [(before, kind) for kind in before.diagnosis.active
                                   if not drive.diagnosis.carry_over(kind)]
@@ -81,11 +83,13 @@ class Pipeline:
         self.capture: FreezeCapture | None = None
 
     @staticmethod
-    def _drive(profile: DriveProfile, start_time: float, startup_grace: float) -> Drive:
+    def _drive(profile: DriveProfile, start_time: float, startup_grace: float,
+               resolution: dict[str, float]) -> Drive:
         layout = profile.frames
         assert layout is not None  # FrameDecoder refused it
         return Drive(profile, StepAssembler(layout.roles(), profile.step, layout.sync),
-                     DriveDiagnosis(profile, start_time, startup_grace=startup_grace))
+                     DriveDiagnosis(profile, start_time, startup_grace=startup_grace,
+                                    resolution=Resolution(*(resolution.get(role, 0.0) for role in RESOLVED))))
 
     def _deliveries(self, route: Route) -> list[tuple[Drive, Part]]:
         """(drive, its part of the frame) per drive of ``route``."""

@@ -104,7 +104,8 @@ def test_stall_raises_an_alarm_frame_that_cantools_decodes():
     daemon, lines, buses, clock = make_daemon([steps(1000.0, 50, 100.0, 100.0) + steps(1000.05, 30, 0.0, 100.0)])
     daemon.run()
     alarms = [DB.decode_message(m.arbitration_id, m.data) for m in buses[0].sent]
-    assert [(a["DriveId"], str(a["Fault"])) for a in alarms] == [(1, "unidentifiable")]
+    # a stalled shaft while the current still drives it leaves the model too: residual beside eq. 19
+    assert sorted((a["DriveId"], str(a["Fault"])) for a in alarms) == [(1, "residual"), (1, "unidentifiable")]
     assert any("RAISE x-axis (node 1) unidentifiable" in line for line in lines)
     assert buses[0].closed
 
@@ -163,14 +164,14 @@ def test_full_transmit_queue_drops_the_alarm_and_keeps_receiving():
     full = can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
     daemon, lines, buses, clock = make_daemon([steps(1000.0, 60, 0.0, 100.0)], send_error=full)
     daemon.run()
-    assert daemon.engine.alarms.counts.dropped_queue_full == 1
+    assert daemon.engine.alarms.counts.dropped_queue_full == 2  # the raises of unidentifiable and residual
     assert daemon.engine.drives()[0].steps_judged == 60
 
 
 def test_listen_only_sends_no_frame():
     daemon, lines, buses, clock = make_daemon([steps(1000.0, 60, 0.0, 100.0)], listen_only=True)
     daemon.run()
-    assert buses[0].sent == [] and daemon.engine.alarms.counts.suppressed_listen_only == 1
+    assert buses[0].sent == [] and daemon.engine.alarms.counts.suppressed_listen_only == 2  # unidentifiable, residual
     assert any("RAISE" in line for line in lines)
 
 

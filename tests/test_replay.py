@@ -50,8 +50,8 @@ def test_jam_replays_as_the_right_fault_at_the_right_log_time(logs, suffix, tmp_
     cli("replay", str(logs[suffix][1]), "--profiles", X_AXIS, "--report", str(report), "--output", str(alarms))
     (drive,) = json.loads(report.read_text())["drives"]
     kinds = [f["kind"] for f in drive["faults"]]
-    assert kinds == ["unidentifiable"]
-    fault = drive["faults"][0]
+    assert sorted(kinds) == ["residual", "unidentifiable"]  # a held shaft leaves the model: residual too
+    fault = drive["faults"][kinds.index("unidentifiable")]
     # jam from 1 s to 2 s of log time; raised within 50 steps, cleared after the jam ends
     assert 1.0 <= fault["raised_offset"] <= 1.05
     assert fault["cleared_offset"] > 2.0
@@ -64,7 +64,8 @@ def test_alarm_log_of_a_replay_decodes_with_cantools(logs, tmp_path):
     cli("replay", str(logs[".log"][1]), "--profiles", X_AXIS, "--output", str(alarms))
     frames = [line.split()[2] for line in alarms.read_text().splitlines()]
     decoded = [DB.decode_message(int(f.split("#")[0], 16), bytes.fromhex(f.split("#")[1])) for f in frames]
-    assert [(d["DriveId"], str(d["Fault"])) for d in decoded] == [(1, "unidentifiable"), (1, "cleared")]
+    assert sorted((d["DriveId"], str(d["Fault"])) for d in decoded) == [
+        (1, "cleared"), (1, "cleared"), (1, "residual"), (1, "unidentifiable")]
 
 
 CANDUMP_LINE = re.compile(r"^\(\d+\.\d{6}\) [a-z0-9]+ [0-9A-F]{3}#(?:[0-9A-F]{2}){0,8}(?: [RT])?$")

@@ -35,7 +35,7 @@ def number(text):
 
 def test_columns(traced):
     _, rows, _, _ = traced
-    assert list(rows[0]) == list(STEP_COLUMNS) + ["unidentifiable", "measuring_system", "limit_exceeded"]
+    assert list(rows[0]) == list(STEP_COLUMNS) + ["unidentifiable", "measuring_system", "limit_exceeded", "residual"]
 
 
 def test_rows_agree_with_the_report(traced):
@@ -50,13 +50,15 @@ def test_rows_agree_with_the_report(traced):
     least = min(judged, key=lambda r: number(r["eq19"]))
     assert least["eq19"] == "-inf" == drive["minimum_eq19"]
     assert float(least["time"]) == drive["minimum_eq19_time"]
-    # the faults column turns on at the raise and off at the clear the report gives
-    [fault] = drive["faults"]
-    on = [float(r["time"]) for r, before in zip(rows[1:], rows) if r["faults"] and not before["faults"]]
-    off = [float(r["time"]) for r, before in zip(rows[1:], rows) if before["faults"] and not r["faults"]]
-    # (the report's times are those of the frame that completed the step: within its 1 ms)
-    assert len(on) == len(off) == 1
-    assert 0 <= fault["raised"] - on[0] < 1e-3 and 0 <= fault["cleared"] - off[0] < 1e-3
+    # each fault's name is in the faults column from the raise to the clear the report gives
+    assert sorted(f["kind"] for f in drive["faults"]) == ["residual", "unidentifiable"]  # the jam leaves the model
+    for fault in drive["faults"]:
+        active = [fault["kind"] in r["faults"].split("+") for r in rows]
+        on = [float(r["time"]) for r, now, before in zip(rows[1:], active[1:], active) if now and not before]
+        off = [float(r["time"]) for r, now, before in zip(rows[1:], active[1:], active) if before and not now]
+        # (the report's times are those of the frame that completed the step: within its 1 ms)
+        assert len(on) == len(off) == 1
+        assert 0 <= fault["raised"] - on[0] < 1e-3 and 0 <= fault["cleared"] - off[0] < 1e-3
     assert all(r["unidentifiable"] == r["eq19"] for r in rows)
 
 
@@ -96,7 +98,8 @@ def test_a_new_detector_gets_its_columns(tmp_path):
     drive = Pipeline([profile], 0.0).drives[0]
     real = drive.diagnosis
     diagnosis = SimpleNamespace(detectors=real.detectors + [Estimating()], last_sample=None, active=[],
-                                last_judgements=[Judgement(None, math.nan, "standstill")] * 3 + [Judgement(True, 0.25)])
+                                last_judgements=[Judgement(None, math.nan, "standstill")] * len(real.detectors)
+                                + [Judgement(True, 0.25)])
     fake = SimpleNamespace(profile=profile, diagnosis=diagnosis)
     out = tmp_path / "t.csv"
     with out.open("w") as f:

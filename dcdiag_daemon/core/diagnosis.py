@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from .decision import Debouncer, FaultKind, Judgement, Transition
 from .detectors import Detector, default_detectors
-from .estimator import StateEstimator
+from .estimator import Resolution, StateEstimator
 from .profile import DriveProfile
 from .sample import Sample
 
@@ -35,9 +35,9 @@ class FaultEvent:
 
 class DriveDiagnosis:
     def __init__(self, profile: DriveProfile, start_time: float, detectors: list[Detector] | None = None,
-                 startup_grace: float = DEFAULT_STARTUP_GRACE):
+                 startup_grace: float = DEFAULT_STARTUP_GRACE, resolution: Resolution | None = None):
         self.profile = profile
-        self.estimator = StateEstimator(profile) if profile.has_voltage else None
+        self.estimator = StateEstimator(profile, resolution) if profile.has_voltage else None
         self.detectors = detectors if detectors is not None else default_detectors(profile, self.estimator)
         self.debouncers = [Debouncer(profile.decision) for _ in self.detectors]
         self.timeout = profile.frames.timeout if profile.frames else DEFAULT_TIMEOUT

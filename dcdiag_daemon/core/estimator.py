@@ -16,7 +16,8 @@ into the speed entry:
 Measurement (eq. 8): y_i = x_i (1 + e_i), e_i ~ N(0, (h_i/3)^2); C = E in
 the mean, and channel i's noise variance is (h_i/3 * x_i)^2, taken at the
 predicted x_i so that a reading that drops to 0 does not also claim to be
-exact.  A resolution floor (FLOOR_SHARE of the channel's full scale) keeps a
+exact.  A reading's rounding to its signal's step (``Resolution``, from the
+DBC on a bus), and a floor of FLOOR_SHARE of the channel's full scale, keep a
 reading of 0 from being certain.  The channels are independent, so the
 update takes them one at a time (current, speed, angle): each step's three
 normalised innovations nu_i / sqrt(S_i) are then independent N(0, 1) when
@@ -60,6 +61,20 @@ def band_deviation(band: tuple[float, float], rise: float = 1.0) -> float:
     return max(1.0 - low, high * rise - 1.0)
 
 
+class Resolution:
+    """The step between two values each channel's signal carries (A, rad/s, rad, V); 0 where continuous.
+
+    A reading rounded to a step q errs by up to q/2, uniformly: variance q^2/12,
+    beside the relative noise of eq. 8 (which vanishes at a reading of 0).
+    """
+
+    def __init__(self, current: float = 0.0, speed: float = 0.0, position: float = 0.0, voltage: float = 0.0):
+        self.current = current
+        self.speed = speed
+        self.position = position
+        self.voltage = voltage
+
+
 class StateEstimator:
     """One drive's filter; ``update(sample)`` once per step, then read the estimate and innovations.
 
@@ -68,8 +83,9 @@ class StateEstimator:
     filter just started); the innovations are nan then.
     """
 
-    def __init__(self, profile: DriveProfile):
+    def __init__(self, profile: DriveProfile, resolution: Resolution | None = None):
         m, t, h, lim = profile.motor, profile.step, profile.accuracy, profile.limits
+        q = resolution if resolution is not None else Resolution()
         self.step = t
         self._a = 1.0 - t * m.R / m.L
         self._b = -t * m.kE / m.L
@@ -96,9 +112,10 @@ class StateEstimator:
         self._rel_i = (h.current / 3.0) ** 2
         self._rel_w = (h.speed / 3.0) ** 2
         self._rel_phi = (h.position / 3.0) ** 2
-        self._floor_i = (h.current / 3.0 * FLOOR_SHARE * lim.current) ** 2
-        self._floor_w = (h.speed / 3.0 * FLOOR_SHARE * lim.speed) ** 2
-        self._floor_phi = (h.position / 3.0 * FLOOR_SHARE * lim.speed * t) ** 2
+        self._floor_i = (h.current / 3.0 * FLOOR_SHARE * lim.current) ** 2 + q.current**2 / 12.0
+        self._floor_w = (h.speed / 3.0 * FLOOR_SHARE * lim.speed) ** 2 + q.speed**2 / 12.0
+        self._floor_phi = (h.position / 3.0 * FLOOR_SHARE * lim.speed * t) ** 2 + q.position**2 / 12.0
+        self._voltage_var = q.voltage**2 / 12.0
         self._initial_load_var = stall * stall
         self._voltage = math.nan  # U(k) of the last step: the input that takes it to this one
         self.current = self.speed = self.position = self.load = math.nan
@@ -150,7 +167,7 @@ class StateEstimator:
         torque = (self._q_torque_i * ai + self._q_torque_w * aw + self._q_torque_dw * dw
                   + self._euler_torque_i * di + self._euler_torque_w * dw)
         g = self._g
-        p00 = a * r00 + b * r01 + g * g * volts * volts
+        p00 = a * r00 + b * r01 + g * g * (volts * volts + self._voltage_var)
         p01 = c * r00 + d * r01 + e * r03
         p02 = t * r01 + r02
         p03 = r03
