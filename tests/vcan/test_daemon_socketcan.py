@@ -339,8 +339,9 @@ def test_the_logs_are_what_they_claim(run):
     """The simulated logs as replay judges them: the healthy one is healthy, the others jam."""
     sim = run["_simulated"]
     assert expected_transitions(sim["healthy"]) == []
-    for name in ("faulty", "short"):
-        assert expected_transitions(sim[name]) == [("RAISE", "unidentifiable"), ("CLEAR", "unidentifiable")]
+    for name in ("faulty", "short"):  # a held shaft leaves the drive's model too: residual beside eq. 19
+        assert sorted(expected_transitions(sim[name])) == [("CLEAR", "residual"), ("CLEAR", "unidentifiable"),
+                                                           ("RAISE", "residual"), ("RAISE", "unidentifiable")]
 
 
 def test_every_play_is_judged_as_replay_judges_its_capture(run):
@@ -369,10 +370,12 @@ def test_faulty_drive_raises_and_clears_unidentifiable(run):
     guest_daemon.settle) in the healthy log played after it."""
     plays = plays_of(run, "faulty")
     assert plays[0]["tag"] == "faulty" and all(p["log"] == "healthy" for p in plays[1:])
-    assert check_play(run, plays[0])[0] == ("RAISE", "unidentifiable")
+    assert ("RAISE", "unidentifiable") in check_play(run, plays[0])
     lo, hi = window(run, "faulty")
     lines = lines_between(run, "d1", lo, hi)
-    moves = [(t, m) for t, text in lines for m in transitions([text])]
+    every = [(t, m) for t, text in lines for m in transitions([text])]
+    assert [m for _t, m in every if m[1] == "residual"] == [("RAISE", "residual"), ("CLEAR", "residual")], lines
+    moves = [(t, m) for t, m in every if m[1] == "unidentifiable"]
     assert [m for _t, m in moves] == [("RAISE", "unidentifiable"), ("CLEAR", "unidentifiable")], lines
     (t_raise, _), (t_clear, _) = moves
     alarms = alarms_of(run, plays[0]["before"], plays[-1]["after"], drive=1)
