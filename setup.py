@@ -35,6 +35,8 @@ COMPILED = [
     "dcdiag_daemon/core/detectors/identifiability.py",
     "dcdiag_daemon/core/detectors/limits.py",
     "dcdiag_daemon/core/detectors/residual.py",
+    "dcdiag_daemon/core/detectors/parameters.py",
+    "dcdiag_daemon/core/parameters.py",
 ]
 
 

@@ -189,6 +189,8 @@ def describe_event(p: DriveProfile, event: FaultEvent) -> tuple[int, str]:
         detail = f"{event.value:.2f} x its technical limit"
     elif kind is FaultKind.NO_DATA:
         detail = f"no complete step for {event.value:.2f} s"
+    elif kind in (FaultKind.RESISTANCE, FaultKind.FLUX):
+        detail = event.cause or f"{event.value * 100:+.0f} %"
     elif kind is FaultKind.RESIDUAL:
         detail = f"the readings left the drive's model: innovations' chi-square {event.value:.3g} x its threshold"
     else:

@@ -35,7 +35,8 @@ def number(text):
 
 def test_columns(traced):
     _, rows, _, _ = traced
-    assert list(rows[0]) == list(STEP_COLUMNS) + ["unidentifiable", "measuring_system", "limit_exceeded", "residual"]
+    assert list(rows[0]) == list(STEP_COLUMNS) + ["unidentifiable", "measuring_system", "limit_exceeded", "residual",
+                                                    "resistance", "flux"]
 
 
 def test_rows_agree_with_the_report(traced):

@@ -29,6 +29,8 @@ class FaultKind(IntEnum):
     NO_DATA = 4  # the drive's frames stopped
     BUS = 5  # the bus itself is down or in error
     RESIDUAL = 6  # the readings left the drive's model: the state estimator's innovations (chi-square)
+    RESISTANCE = 7  # R stepped away from the drive's own recent level (online estimate)
+    FLUX = 8  # kE = kM stepped away from the drive's own recent level (online estimate)
 
     @property
     def label(self) -> str:

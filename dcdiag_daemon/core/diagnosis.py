@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from .decision import Debouncer, FaultKind, Judgement, Transition
 from .detectors import Detector, default_detectors
 from .estimator import Resolution, StateEstimator
+from .parameters import ElectricalEstimate
 from .profile import DriveProfile
 from .sample import Sample
 
@@ -31,14 +32,19 @@ class FaultEvent:
     kind: FaultKind
     transition: Transition
     value: float
+    cause: str = ""
+    """What moved, where the detector can say: 'R +23 % +- 4 % (2 sigma; 0.9 -> 1.11 ohm)'."""
 
 
 class DriveDiagnosis:
     def __init__(self, profile: DriveProfile, start_time: float, detectors: list[Detector] | None = None,
                  startup_grace: float = DEFAULT_STARTUP_GRACE, resolution: Resolution | None = None):
         self.profile = profile
-        self.estimator = StateEstimator(profile, resolution) if profile.has_voltage else None
-        self.detectors = detectors if detectors is not None else default_detectors(profile, self.estimator)
+        q = resolution if resolution is not None else Resolution()
+        self.estimator = StateEstimator(profile, q) if profile.has_voltage else None
+        self.electrical = ElectricalEstimate(profile, q.current, q.speed) if profile.has_voltage else None
+        self.detectors = detectors if detectors is not None else default_detectors(profile, self.estimator,
+                                                                                   self.electrical)
         self.debouncers = [Debouncer(profile.decision) for _ in self.detectors]
         self.timeout = profile.frames.timeout if profile.frames else DEFAULT_TIMEOUT
         self.startup_grace = max(startup_grace, self.timeout)
@@ -93,7 +99,7 @@ class DriveDiagnosis:
             self.silent = False
             self.carried_over.discard(FaultKind.NO_DATA)
             events.append(FaultEvent(sample.time, FaultKind.NO_DATA, Transition.CLEAR, math.nan))
-        estimator = self.estimator
+        estimator, electrical = self.estimator, self.electrical
         if not sample.continuous:
             if estimator is not None:
                 estimator.reset()
@@ -102,6 +108,8 @@ class DriveDiagnosis:
                 debouncer.reset()
         if estimator is not None:
             estimator.update(sample)  # before the detectors, which read its estimate
+        if electrical is not None:
+            electrical.update(sample)  # a gap restarts its window: Window.push reads sample.continuous
         self.last_sample = sample
         judgements, debouncers = self.last_judgements, self.debouncers
         for i, detector in enumerate(self.detectors):
@@ -110,7 +118,8 @@ class DriveDiagnosis:
                 self.carried_over.discard(detector.kind)  # judged again: cleared in time, or confirmed now
             transition = debouncers[i].update(judgement)
             if transition is not None:  # a raise comes on a failing step: its value decided it
-                events.append(FaultEvent(sample.time, detector.kind, transition, judgement.value))
+                cause = detector.cause() if transition is Transition.RAISE else ""
+                events.append(FaultEvent(sample.time, detector.kind, transition, judgement.value, cause))
         eq19 = judgements[0]
         if eq19.passed is None:
             self.not_evaluated[eq19.reason] += 1

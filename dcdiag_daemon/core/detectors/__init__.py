@@ -16,6 +16,7 @@ from typing import ClassVar
 
 from ..decision import FaultKind, Judgement
 from ..estimator import StateEstimator
+from ..parameters import ElectricalEstimate
 from ..profile import DriveProfile
 from ..sample import Sample
 
@@ -29,6 +30,10 @@ class Detector:
     def reset(self) -> None:
         raise NotImplementedError
 
+    def cause(self) -> str:
+        """What moved, in words, at a raise; empty where the kind says all the detector knows."""
+        return ""
+
     def threshold(self) -> float:
         """What its statistic (a judgement's value) is held against; nan where there is no one number."""
         return math.nan
@@ -38,19 +43,24 @@ class Detector:
         return {}
 
 
-def default_detectors(profile: DriveProfile, estimator: StateEstimator | None = None) -> list[Detector]:
+def default_detectors(profile: DriveProfile, estimator: StateEstimator | None = None,
+                      electrical: ElectricalEstimate | None = None) -> list[Detector]:
     """The detectors every drive gets, in the order their faults are reported.
 
-    ``estimator`` is the drive's state estimator where it runs: updated
-    before the detectors judge each step, it gives them the estimate of the state.
+    ``estimator`` is the drive's state estimator and ``electrical`` its online
+    estimate of R, L, kE, where they run: updated before the detectors judge
+    each step, they give them the estimates.
     """
     from .consistency import ConsistencyDetector
     from .identifiability import IdentifiabilityDetector
     from .limits import LimitDetector
+    from .parameters import FluxChangeDetector, ResistanceChangeDetector
     from .residual import ResidualDetector
 
     detectors: list[Detector] = [IdentifiabilityDetector(profile, estimator), ConsistencyDetector(profile),
                                  LimitDetector(profile)]
     if estimator is not None:
         detectors.append(ResidualDetector(profile, estimator))
+    if electrical is not None:
+        detectors += [ResistanceChangeDetector(electrical), FluxChangeDetector(electrical)]
     return detectors
