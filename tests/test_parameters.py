@@ -1,6 +1,7 @@
 """Online estimates of R, L, kE and the change test: convergence, a change named, holding without excitation."""
 
 import math
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -110,3 +111,7 @@ def test_the_daemon_names_the_resistance_change_with_its_size():
     # raised on the change seen so far (the fast fit still on its way), which ends at the true +20 %
     assert 10.0 < events[0].time <= 12.0 and 0.05 < events[0].value <= 0.2
     assert diagnosis.electrical.relative[R_INDEX] == pytest.approx(0.2, abs=0.02)
+    from dcdiag_daemon.status import describe_event
+
+    _, line = describe_event(X_AXIS, events[0])
+    assert re.search(r"RAISE x-axis \(node 1\) resistance: R \+\d+ % \+- [\d.]+ % \(2 sigma; 0\.9\d* -> [\d.]+ ohm\)", line)
