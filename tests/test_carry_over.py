@@ -27,7 +27,10 @@ from .test_daemon import ScriptedBus
 DB = cantools.database.load_file(str(DRIVES / "dcdiag.dbc"))
 TPDO1, TPDO2 = DB.get_message_by_name("TPDO1"), DB.get_message_by_name("TPDO2")
 ALARM_ID = 0x0FE
-X, Y = load_profiles([DRIVES / "x-axis.yaml"])[0], load_profiles([DRIVES / "y-axis.yaml"])[0]
+# Without their voltage channel: the steps here stall a drive on paper (its angle and current do not
+# follow), which the state estimator's detectors would also raise; these tests are about carrying faults over.
+X, Y = (replace(p, frames=replace(p.frames, voltage=None))
+        for p in (load_profiles([DRIVES / "x-axis.yaml"])[0], load_profiles([DRIVES / "y-axis.yaml"])[0]))
 
 
 class Clock:
