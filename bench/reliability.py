@@ -281,7 +281,9 @@ def kill9_profiles():
     from dcdiag_daemon.profiles import load_profiles
 
     x = next(p for p in load_profiles([SHIPPED_DRIVES]) if p.name == "x-axis")
-    return [replace(x, name=f"x-axis-{n}", node_id=n, frames=replace(x.frames, id_offset=n))
+    # without the voltage channel: the stalls here are made on paper (the current and angle do not follow),
+    # which the state estimator's detectors would judge too; the campaign is about faults surviving SIGKILL
+    return [replace(x, name=f"x-axis-{n}", node_id=n, frames=replace(x.frames, id_offset=n, voltage=None))
             for n in range(1, KILL9_DRIVES + 1)]
 
 
