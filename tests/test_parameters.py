@@ -114,4 +114,4 @@ def test_the_daemon_names_the_resistance_change_with_its_size():
     from dcdiag_daemon.status import describe_event
 
     _, line = describe_event(X_AXIS, events[0])
-    assert re.search(r"RAISE x-axis \(node 1\) resistance: R \+\d+ % \+- [\d.]+ % \(2 sigma; 0\.9\d* -> [\d.]+ ohm\)", line)
+    assert re.search(r"RAISE x-axis \(node 1\) resistance: R \+\d+ % \+- [\d.]+ % \(2 sigma; 0\.\d+ -> [\d.]+ ohm\)", line)

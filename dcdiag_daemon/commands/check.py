@@ -87,10 +87,10 @@ def summary(profile: DriveProfile, frame_ids: list[str] | None = None) -> list[s
 def estimator_note(profile: DriveProfile) -> str:
     """What runs on this drive beyond the readings: the state estimator needs the voltage U."""
     if not profile.has_voltage:
-        return ("detectors: no frames.voltage, so no state estimator and no residual detector; "
+        return ("detectors: no frames.voltage, so no state estimator, residual, resistance or flux; "
                 "eq. 19 reads the speed reading")
     source = "its estimate (criterion.speed: estimate)" if profile.judges_estimate else "the speed reading"
-    return f"detectors: state estimator and residual detector on; eq. 19 reads {source}"
+    return f"detectors: state estimator, residual, resistance and flux on; eq. 19 reads {source}"
 
 
 def _do_check(args: argparse.Namespace) -> int:
