@@ -90,8 +90,8 @@ class Daemon:
         self.clock = clock = clock or steady_clock(wall)
         self.wall = wall
         now = clock()
-        sender = AlarmSender(None, options.node_id, max_rate=options.max_alarm_rate,
-                             repeat_interval=options.alarm_repeat, clock=clock)
+        sender = AlarmSender(None if options.listen_only else _no_bus, options.node_id,
+                             max_rate=options.max_alarm_rate, repeat_interval=options.alarm_repeat, clock=clock)
         self.engine = Engine(pipeline, sender, bus_name, bitrate, now, observers, wall=lambda now: wall(),
                              freeze=freeze)
         self.log_clock = LogClock()

@@ -22,7 +22,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import asdict
 from datetime import datetime, timezone
 
-from .alarms import AlarmSender
+from .alarms import BUS_DRIVE_ID, AlarmSender
 from .bus import error_frame_kinds
 from .core.decision import FaultKind, Transition
 from .core.diagnosis import FaultEvent
@@ -35,7 +35,6 @@ from .status import EventLine, Snapshot, StatusTracker, describe_event
 log = logging.getLogger(__name__)
 
 PERIODIC = 0.01  # s between silence checks and alarm flushes
-BUS_DRIVE_ID = 0  # the DriveId of an alarm about the bus itself
 UNHEALTHY_AFTER = 100  # consecutive frames that raised: the receive path is broken
 
 

@@ -231,11 +231,11 @@ def header(snapshot: Snapshot, title: str = "dcdiag-daemon") -> Text:
         _count(f.get("error_frames", 0), "error frames", WARN), f" ({kinds})" if kinds else "", "; ",
         _count(f.get("malformed", 0), "malformed", WARN), "; ignored ",
         _count(f.get("unknown", 0), "unknown id"), ", ", _count(f.get("remote", 0), "remote"))
-    dropped = a.get("dropped_queue_full", 0) + a.get("dropped_backlog", 0)
+    dropped = a.get("dropped_queue_full", 0) + a.get("dropped_bus_down", 0)
     alarms = Text.assemble(
         "alarms ", f"{a.get('sent', 0)} sent; ",
         _count(dropped, "dropped", BAD),
-        f" ({a.get('dropped_queue_full', 0)} queue full, {a.get('dropped_backlog', 0)} backlog)" if dropped else "",
+        f" ({a.get('dropped_queue_full', 0)} queue full, {a.get('dropped_bus_down', 0)} bus down)" if dropped else "",
         "; ", _count(a.get("send_errors", 0), "send errors", BAD), "; ",
         _count(a.get("suppressed_listen_only", 0), "suppressed (listen-only)"), "; receive path ",
         _count(s.errors, "errors", BAD))

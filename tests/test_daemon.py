@@ -104,8 +104,10 @@ def test_stall_raises_an_alarm_frame_that_cantools_decodes():
     daemon, lines, buses, clock = make_daemon([steps(1000.0, 50, 100.0, 100.0) + steps(1000.05, 30, 0.0, 100.0)])
     daemon.run()
     alarms = [DB.decode_message(m.arbitration_id, m.data) for m in buses[0].sent]
-    # a stalled shaft while the current still drives it leaves the model too: residual beside eq. 19
-    assert sorted((a["DriveId"], str(a["Fault"])) for a in alarms) == [(1, "residual"), (1, "unidentifiable")]
+    # first the error reset of a (re)start (DriveId 0); a stalled shaft while the current still drives it
+    # leaves the model too: residual beside eq. 19
+    assert (alarms[0]["DriveId"], str(alarms[0]["Fault"])) == (0, "cleared")
+    assert sorted((a["DriveId"], str(a["Fault"])) for a in alarms[1:]) == [(1, "residual"), (1, "unidentifiable")]
     assert any("RAISE x-axis (node 1) unidentifiable" in line for line in lines)
     assert buses[0].closed
 
@@ -133,7 +135,7 @@ def test_exception_in_the_pipeline_is_counted_logged_once_and_the_next_frame_pro
     assert daemon.engine.status.errors == 3
     assert sum("injected" in r.getMessage() for r in caplog.records) == 1
     assert sum("ERROR handling a frame" in line for line in lines) == 1
-    assert len(buses[0].sent) == 1  # the stall was still caught
+    assert len(buses[0].sent) == 2  # the start's reset; the stall was still caught
 
 
 def test_enetdown_reports_bus_down_then_up_and_judges_again():
@@ -144,7 +146,7 @@ def test_enetdown_reports_bus_down_then_up_and_judges_again():
     assert any("BUS test down" in line for line in lines)
     assert any("BUS test up" in line for line in lines)
     assert len(buses) == 1  # the socket stays bound: no re-open
-    assert [str(DB.decode_message(m.arbitration_id, m.data)["Fault"]) for m in buses[0].sent] == ["unidentifiable"]
+    assert [str(DB.decode_message(m.arbitration_id, m.data)["Fault"]) for m in buses[0].sent] == ["cleared", "unidentifiable"]
 
 
 def test_enodev_reopens_the_bus_with_backoff():
@@ -157,21 +159,23 @@ def test_enodev_reopens_the_bus_with_backoff():
     daemon.run()
     assert len(buses) == 2 and buses[0].closed
     assert any("lost" in line for line in lines) and any("cannot open" in line for line in lines)
-    assert len(buses[1].sent) == 1
+    assert len(buses[1].sent) == 1  # the stall (the start's reset went out on the first bus)
 
 
 def test_full_transmit_queue_drops_the_alarm_and_keeps_receiving():
     full = can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
     daemon, lines, buses, clock = make_daemon([steps(1000.0, 60, 0.0, 100.0)], send_error=full)
     daemon.run()
-    assert daemon.engine.alarms.counts.dropped_queue_full == 2  # the raises of unidentifiable and residual
+    # the start's reset, tried at each flush, and the raises behind it: each refused attempt counted
+    assert daemon.engine.alarms.counts.dropped_queue_full >= 2 and daemon.engine.alarms.counts.sent == 0
     assert daemon.engine.drives()[0].steps_judged == 60
 
 
 def test_listen_only_sends_no_frame():
     daemon, lines, buses, clock = make_daemon([steps(1000.0, 60, 0.0, 100.0)], listen_only=True)
     daemon.run()
-    assert buses[0].sent == [] and daemon.engine.alarms.counts.suppressed_listen_only == 2  # unidentifiable, residual
+    # the start's reset, unidentifiable, residual
+    assert buses[0].sent == [] and daemon.engine.alarms.counts.suppressed_listen_only == 3
     assert any("RAISE" in line for line in lines)
 
 
@@ -216,5 +220,6 @@ def test_bus_off_raises_the_bus_fault_and_frames_flowing_again_clear_it():
     daemon.run()
     alarms = [DB.decode_message(m.arbitration_id, m.data) for m in buses[0].sent]
     # drives/dcdiag.dbc: Fault 5 "bus"; DriveId 0 is the bus itself; raised once, then cleared
-    assert [(a["DriveId"], str(a["Fault"]), a["ErrorCode"]) for a in alarms] == [(0, "bus", 0xFF05), (0, "cleared", 0)]
+    assert [(a["DriveId"], str(a["Fault"]), a["ErrorCode"]) for a in alarms] == [
+        (0, "cleared", 0), (0, "bus", 0xFF05), (0, "cleared", 0)]  # the start's reset first
     assert any(line.startswith("RAISE bus test bus: bus-off") for line in lines)

@@ -46,7 +46,7 @@ def test_a_healthy_drive_raises_no_alarm_over_100000_steps():
     drive = daemon.engine.drives()[0]
     # the cnc cycle dwells at rest 0.7 s of every 3 s: about 77 % of the steps are judged
     assert 70_000 < drive.steps_judged < 80_000
-    assert events == [] and alarms == []
+    assert events == [] and [(a["DriveId"], str(a["Fault"])) for a in alarms] == [(0, "cleared")]  # start reset
     assert daemon.engine.pipeline.counts.malformed == 0 and daemon.engine.status.errors == 0
 
 
@@ -84,4 +84,4 @@ def test_three_axes_judged_together_only_the_faulty_one_alarms():
     drives = [SimulatedDrive(p, (parse_fault("jam:30Nm@1s"),) if p.name == "y-axis" else ()) for p in profiles]
     events, alarms, daemon, _ = judge(profiles, drives, 2000)
     assert {name for name, _ in events} == {"y-axis"}, events
-    assert {a["DriveId"] for a in alarms} == {2}
+    assert {a["DriveId"] for a in alarms[1:]} == {2}  # after the start's error reset

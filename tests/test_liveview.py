@@ -35,7 +35,7 @@ def snapshot(drives=(), events=(), **kw) -> Snapshot:
         time=T, bus="can0 (socketcan at 500 kbit/s)", bus_state="up", load_percent=42.7, frames_per_s=1810.0,
         frames=dict(received=123456, unknown=12, remote=1, error_frames=3, malformed=2),
         error_frames={"bus_error": 2, "no_ack": 1},
-        alarms=dict(sent=4, dropped_queue_full=1, dropped_backlog=0, send_errors=0, suppressed_listen_only=0),
+        alarms=dict(sent=4, dropped_queue_full=1, dropped_bus_down=0, superseded=0, send_errors=0, suppressed_listen_only=0),
         errors=0, drives=tuple(drives), events=tuple(events),
     )
     fields.update(kw)
@@ -154,7 +154,7 @@ def test_header_shows_bus_state_load_rates_and_counts(wide):
     head = "\n".join(wide.splitlines()[:3])
     for figure in ("can0 (socketcan at 500 kbit/s) up", "load 42.7 %", "1810 frames/s", "123456 received",
                    "3 error frames (bus_error 2, no_ack 1)", "2 malformed", "12 unknown id", "1 remote",
-                   "4 sent", "1 dropped (1 queue full, 0 backlog)", "0 send errors",
+                   "4 sent", "1 dropped (1 queue full, 0 bus down)", "0 send errors",
                    "0 suppressed (listen-only)", "receive path 0 errors", clock(T)):
         assert figure in head
 

@@ -44,7 +44,7 @@ def snapshot(n=0, drives=None, **kw) -> Snapshot:
     fields = dict(
         time=T + n, bus="vcan0 (virtual)", bus_state="up", load_percent=NAN, frames_per_s=100.0 + n,
         frames=dict(received=1000 + n, unknown=0, remote=0, error_frames=0, malformed=0),
-        error_frames={}, alarms=dict(sent=n, dropped_queue_full=0, dropped_backlog=0, send_errors=0,
+        error_frames={}, alarms=dict(sent=n, dropped_queue_full=0, dropped_bus_down=0, superseded=0, send_errors=0,
                                      suppressed_listen_only=0),
         errors=0,
         drives=drives if drives is not None else (

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import cantools
+from canopen.emcy import EmcyConsumer
 import pytest
 
 from .conftest import DRIVES
@@ -64,8 +65,15 @@ def test_alarm_log_of_a_replay_decodes_with_cantools(logs, tmp_path):
     cli("replay", str(logs[".log"][1]), "--profiles", X_AXIS, "--output", str(alarms))
     frames = [line.split()[2] for line in alarms.read_text().splitlines()]
     decoded = [DB.decode_message(int(f.split("#")[0], 16), bytes.fromhex(f.split("#")[1])) for f in frames]
-    assert sorted((d["DriveId"], str(d["Fault"])) for d in decoded) == [
-        (1, "cleared"), (1, "cleared"), (1, "residual"), (1, "unidentifiable")]
+    # as the daemon: the error reset of its start, then the jam raised and cleared (eq. 19 and the residual);
+    # a CANopen master following them (canopen's EmcyConsumer) holds nothing at the end
+    assert (decoded[0]["DriveId"], str(decoded[0]["Fault"])) == (0, "cleared")
+    assert {(d["DriveId"], str(d["Fault"])) for d in decoded[1:]} == {(1, "cleared"), (1, "residual"),
+                                                                      (1, "unidentifiable")}
+    master = EmcyConsumer()
+    for f in frames:
+        master.on_emcy(int(f.split("#")[0], 16), bytes.fromhex(f.split("#")[1]), 0.0)
+    assert master.active == []
 
 
 CANDUMP_LINE = re.compile(r"^\(\d+\.\d{6}\) [a-z0-9]+ [0-9A-F]{3}#(?:[0-9A-F]{2}){0,8}(?: [RT])?$")

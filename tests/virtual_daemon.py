@@ -45,6 +45,7 @@ class LiveDaemon:
     capture: can.BusABC
     thread: threading.Thread
     settling: Settling
+    channel: str  # the virtual bus's, for another client (a CANopen master) to join
 
     def stop(self) -> None:
         """Stop the daemon and wait for its loop to end (it closes its bus)."""
@@ -76,29 +77,33 @@ class LiveDaemon:
 
 
 @contextmanager
-def live_daemon(profiles, options: DaemonOptions | None = None, filtered: bool = True, observers=(), freeze=None):
+def live_daemon(profiles, options: DaemonOptions | None = None, filtered: bool = True, observers=(), freeze=None,
+                on_ready=None, channel: str | None = None):
     """``filtered``: the daemon's bus filters as it asks; off to let error frames through, which python-can
     filters by id on the virtual bus (SocketCAN passes them beside the filters).  ``freeze(pipeline)``
-    makes the daemon's freeze-frame recorder."""
-    channel = f"live-{next(_channels)}"
+    makes the daemon's freeze-frame recorder.  ``on_ready(daemon)`` runs in the daemon's loop once its
+    bus is open.  ``channel``: a bus others (a master) are on already."""
+    channel = channel or f"live-{next(_channels)}"
 
     def open_bus(ids):
         return can.Bus(channel, interface="virtual", can_filters=filters_for(ids) if filtered else None)
 
     settling = Settling()
     pipeline = Pipeline(profiles, time.time())
+    hooks = Hooks(on_tick=settling.on_tick, on_ready=(lambda: on_ready(daemon)) if on_ready else lambda: None)
     daemon = Daemon(open_bus, pipeline, channel, None, options or DaemonOptions(node_id=0x7E),
-                    hooks=Hooks(on_tick=settling.on_tick), observers=observers,
-                    freeze=freeze(pipeline) if freeze else None)
+                    hooks=hooks, observers=observers, freeze=freeze(pipeline) if freeze else None)
     settling.daemon = daemon
     capture = can.Bus(channel, interface="virtual")
     sender = can.Bus(channel, interface="virtual", preserve_timestamps=True)
     thread = threading.Thread(target=daemon.run)
     thread.start()
     try:
-        while daemon.bus is None:
+        deadline = time.monotonic() + 30
+        while daemon.bus is None and thread.is_alive() and time.monotonic() < deadline:
             time.sleep(0.01)
-        yield LiveDaemon(daemon, sender, capture, thread, settling)
+        assert daemon.bus is not None, "the daemon did not open its bus"
+        yield LiveDaemon(daemon, sender, capture, thread, settling, channel)
     finally:
         daemon.stop_requested.set()
         thread.join()
