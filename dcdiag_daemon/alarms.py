@@ -80,6 +80,7 @@ class AlarmSender:
         # the truth: per drive, its active faults (in the order raised) and their metrics
         self._active: dict[int, dict[FaultKind, float]] = {}
         self._clear_metric: dict[int, float] = {}  # per drive, the metric of its last clear
+        self._raised: set[int] = set()  # drives with a fault raised (or carried over) since the start
         # the bus's picture: per drive the fault its last frame said (CLEARED: none); the master's list
         self._shown: dict[int, FaultKind] = {}
         self._listed: set[tuple[int, FaultKind]] = set()
@@ -98,6 +99,7 @@ class AlarmSender:
         faults = self._active.setdefault(drive_id, {})
         if event.transition is Transition.RAISE:
             faults[event.kind] = event.value
+            self._raised.add(drive_id)
         else:
             faults.pop(event.kind, None)
             self._next_repeat.pop((drive_id, event.kind), None)
@@ -108,6 +110,7 @@ class AlarmSender:
     def carry_over(self, drive_id: int, kind: FaultKind, metric: float, now: float) -> None:
         """A fault active before a restart: active now, and announced as any raise is."""
         self._active.setdefault(drive_id, {})[kind] = metric
+        self._raised.add(drive_id)
         self._changed_drive(drive_id, now)
 
     def _changed_drive(self, drive_id: int, now: float) -> None:
@@ -120,8 +123,13 @@ class AlarmSender:
 
     def _picture_true(self, drive_id: int) -> bool:
         faults = self._active.get(drive_id)
-        shown = self._shown.get(drive_id, FaultKind.CLEARED)
-        return shown in faults if faults else shown is FaultKind.CLEARED
+        shown = self._shown.get(drive_id)
+        if faults:
+            return shown in faults
+        # never shown since the start: true, unless it cleared a fault it never raised since (one from
+        # before a restart, which the bus may still show)
+        return shown is FaultKind.CLEARED or shown is None and (drive_id in self._raised
+                                                                or drive_id not in self._clear_metric)
 
     @property
     def any_active(self) -> bool:

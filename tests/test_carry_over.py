@@ -100,7 +100,8 @@ def test_a_fault_active_at_kill_is_carried_over_then_cleared_on_the_bus_and_in_t
     assert history_of(history) == [("x-axis", "unidentifiable", "raise")]
     # restarted: the drive runs well; x-axis.yaml clears after 200 good steps in a row
     daemon, sent, lines = run([X], steps(2000.0, 300), FaultHistory(tmp_path), Clock(2000.0), restore=True)
-    assert alarms(sent)[0] == (1, "unidentifiable")  # re-announced at once: it is still active
+    # the start's error reset (a master drops its list from before), then re-announced at once: still active
+    assert alarms(sent)[:2] == [(0, "cleared"), (1, "unidentifiable")]
     assert alarms(sent)[-1] == (1, "cleared") and alarms(sent).count((1, "cleared")) == 1
     assert any(line.startswith("CARRIED OVER x-axis (node 1) unidentifiable") for line in lines)
     assert history_of(history) == [("x-axis", "unidentifiable", "raise"), ("x-axis", "unidentifiable", "clear")]
@@ -147,7 +148,7 @@ def test_a_reload_keeps_an_unchanged_drives_fault_without_a_second_raise(tmp_pat
     script += reload_at(daemon_ref, loaded) + steps(1000.1, 100, speed=0.0)  # still stalled after the reload
     daemon, sent, lines = run([X], script, history, Clock(), reload=loader([X], loaded), daemon_ref=daemon_ref)
     assert any(line.startswith("RELOAD done") for line in lines)
-    assert alarms(sent) == [(1, "unidentifiable")]
+    assert alarms(sent) == [(0, "cleared"), (1, "unidentifiable")]  # the start's error reset, the raise
     assert history_of(history) == [("x-axis", "unidentifiable", "raise")]
 
 
@@ -158,10 +159,11 @@ def test_a_reload_that_removes_a_faulted_drive_clears_it_once_and_repeats_it_no_
     script += reload_at(daemon_ref, loaded)
     script += steps(1000.1, 12_000, speed=0.0)  # 12 s more of the x-axis stalled: two repeats of its alarm
     daemon, sent, lines = run([X, Y], script, history, Clock(), reload=loader([X], loaded), daemon_ref=daemon_ref)
-    assert alarms(sent)[:2] == [(1, "unidentifiable"), (2, "unidentifiable")]
-    after = alarms(sent)[2:]
+    assert alarms(sent)[:3] == [(0, "cleared"), (1, "unidentifiable"), (2, "unidentifiable")]  # start reset first
+    after = alarms(sent)[3:]
     assert after.count((2, "cleared")) == 1 and (2, "unidentifiable") not in after
-    assert after.count((1, "unidentifiable")) == 2  # x-axis's repeats, every 5 s
+    # x-axis's again after node 2's error reset (a master's list emptied), then its repeats every 5 s
+    assert after.count((1, "unidentifiable")) == 3 and after[:2] == [(2, "cleared"), (1, "unidentifiable")]
     assert history_of(history)[-1] == ("y-axis", "unidentifiable", "clear")
 
 
@@ -196,6 +198,6 @@ def test_a_full_state_directory_silences_no_alarm(tmp_path):
     # history.jsonl on /dev/full: every append is ENOSPC, as on a full disk
     (tmp_path / "history.jsonl").symlink_to("/dev/full")
     daemon, sent, lines = run([X], steps(1000.0, 50) + steps(1000.05, 30, speed=0.0), FaultHistory(tmp_path), Clock())
-    assert alarms(sent) == [(1, "unidentifiable")]
+    assert alarms(sent) == [(0, "cleared"), (1, "unidentifiable")]  # the start's error reset, the raise
     assert sum("ERROR reporting a fault: OSError" in line for line in lines) == 1  # said once, counted
     assert daemon.engine.status.errors == 1
