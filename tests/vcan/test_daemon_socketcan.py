@@ -535,8 +535,8 @@ def test_alarm_storm_on_a_tiny_txqueue(run):
     here would take a real CAN controller, or a qdisc that holds frames
     (netem, not among this VM's kernel modules).  What the storm does show on
     the real bus: ~40 transitions/s ("no data" raised and cleared every 90 ms
-    for two drives) run into the rate bound of 20 frames/s, the backlog goes
-    out in the end (nothing lost), and the receive path is unaffected: every
+    for two drives) run into the rate bound of 20 frames/s, the newest state
+    of each drive goes out in the end (the picture converges), and the receive path is unaffected: every
     storm frame was taken, nothing counted as an error.  The bound holds as
     candump sees it to within 50 ms: no 21 frames within 0.95 s.  To the
     millisecond it does not always (test_alarm_rate_bound_to_the_millisecond).
@@ -549,14 +549,21 @@ def test_alarm_storm_on_a_tiny_txqueue(run):
     assert a["frames"]["received"] - b["frames"]["received"] == frames     # the receive path
     assert a["errors"] == 0 and a["frames"]["malformed"] == b["frames"]["malformed"]
     assert a["alarms"]["dropped_queue_full"] == 0 and a["alarms"]["send_errors"] == 0
-    assert a["alarms"]["dropped_backlog"] == 0
     storm_alarms = alarms_of(run, b, a)
     ts = [x["t"] for x in storm_alarms]
     sent = a["alarms"]["sent"] - b["alarms"]["sent"]
     assert ts and ts[0] >= s["play"]["t"] - 0.1
     lines = [t for _, t in s["lines"]]
-    moves = transitions(lines, no_data=True) + transitions(lines, no_data=True, drive="w-axis")
-    assert sent >= len(moves)           # each transition's frame went out, late maybe, not lost
+    x_moves, w_moves = transitions(lines, no_data=True), transitions(lines, no_data=True, drive="w-axis")
+    moves = x_moves + w_moves
+    # the newest state goes out, not a queue of stale transitions: each transition's frame went
+    # out, or a newer state of its drive did instead (superseded)
+    superseded = a["alarms"]["superseded"] - b["alarms"]["superseded"]
+    assert sent + superseded >= len(moves)
+    # and the picture converged: each drive's last frame says its last transition
+    for node, drive_moves in ((1, x_moves), (STORM_NODE, w_moves)):
+        last = [x for x in storm_alarms if x["DriveId"] == node][-1]
+        assert last["Fault"] == (NO_DATA if drive_moves[-1][0] == "RAISE" else CLEARED), (node, last, drive_moves)
     assert [m for m in moves if m[1] != "no_data"] == []
     assert {x["DriveId"] for x in storm_alarms} == {1, STORM_NODE}
     # the storm was one: more transitions a second than the bound lets out
