@@ -511,7 +511,7 @@ def storm(duration: float, seed: int, drives: int = 32) -> dict:
                "malformed_sent": sum(bus.fuzzer.sent.malformed.values()),
                "wall_clock_steps": clocks.steps, "reloads": bus.reloads, "alarm_frames": len(bus.sent),
                "most_alarm_frames_in_a_second": worst, "max_rate": daemon.engine.alarms.max_rate,
-               "raises": sum(raises.values()), "clears": sum(clears.values()), "dropped_backlog": counts.dropped_backlog,
+               "raises": sum(raises.values()), "clears": sum(clears.values()), "superseded": counts.superseded,
                "errors": daemon.engine.status.errors, "false_alarms": false_alarms, "second_raises": doubled,
                "active_in_history_at_end": active, "drives_whose_last_alarm_is_not_a_clear": latched,
                "frames_per_s": round(rate(daemon.engine.pipeline.counts.received, watch.seconds))}
