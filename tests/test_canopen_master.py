@@ -113,12 +113,7 @@ class Truth:
 
 
 def play(live, messages):
-    for msg in messages:
-        ahead = msg.timestamp - LEAD - time.time()
-        if ahead > 0.002:
-            time.sleep(ahead)
-        live.sender.send(msg)
-    live.wait_received(len(messages), timeout=60)
+    live.play(messages, LEAD)
 
 
 def assert_master_followed(master: Master, truth: Truth, until: float):

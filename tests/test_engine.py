@@ -58,12 +58,7 @@ def timed(log, t0: float) -> list[can.Message]:
 
 def play_in_real_time(live, messages) -> list[can.Message]:
     """The alarm frames the live daemon sends while ``messages`` are played, each ``LEAD`` before its time."""
-    for msg in messages:
-        ahead = msg.timestamp - LEAD - time.time()
-        if ahead > 0.002:
-            time.sleep(ahead)
-        live.sender.send(msg)
-    live.wait_received(len(messages), timeout=30)
+    live.play(messages, LEAD, timeout=30)
     # stopped while the last frame's time is still ahead: live, the drive would go silent next,
     # which a log cannot tell
     live.stop()

@@ -67,6 +67,16 @@ class LiveDaemon:
             f"{self.daemon.engine.pipeline.counts.received} of {count} frames handled"
         assert self.daemon.engine.pipeline.counts.received == count
 
+    def play(self, messages: list[can.Message], lead: float, timeout: float = 60.0) -> None:
+        """Send ``messages`` in real time, each ``lead`` s before its own timestamp (so that a late send
+        is never silence), and wait until the daemon has received them all."""
+        for msg in messages:
+            ahead = msg.timestamp - lead - time.time()
+            if ahead > 0.002:
+                time.sleep(ahead)
+            self.sender.send(msg)
+        self.wait_received(len(messages), timeout=timeout)
+
     def captured(self, can_id: int) -> list[can.Message]:
         """The frames of ``can_id`` heard so far (and not taken before)."""
         out = []
