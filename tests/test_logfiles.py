@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import time
 
 import can
@@ -130,14 +131,16 @@ def test_a_line_that_is_no_frame_in_a_candump_log_is_named_by_line(logs, tmp_pat
     assert out.startswith("700 frames, ")
 
 
-@pytest.mark.parametrize("suffix, kind", [(".blf", "BLFParseError"), (".db", "DatabaseError")])
-def test_a_damaged_binary_log_names_what_broke(logs, tmp_path, capsys, suffix, kind):
+# A .blf is zlib-compressed in containers: damage reads as a broken container or as bad compressed data.
+@pytest.mark.parametrize("suffix, kinds", [(".blf", ("BLFParseError", "decompressing data")), (".db", ("DatabaseError",))])
+def test_a_damaged_binary_log_names_what_broke(logs, tmp_path, capsys, suffix, kinds):
     data = logs[suffix].read_bytes()
     path = tmp_path / f"damaged{suffix}"
-    path.write_bytes(data[: len(data) // 2] + os.urandom(256) + data[len(data) // 2:])
+    garbage = random.Random(17).randbytes(256)  # the same damage every run: what a reader makes of it depends on the bytes
+    path.write_bytes(data[: len(data) // 2] + garbage + data[len(data) // 2:])
     status, out, err = replay(path, capsys)
     assert status == EX_DATAERR and err.count("\n") == 1 and f"error: {path}: damaged" in err
-    assert kind in err
+    assert any(kind in err for kind in kinds)
 
 
 @pytest.mark.parametrize("flag", ["--report", "--output", "--trace"])
