@@ -7,8 +7,9 @@ import time
 
 
 def test_demo_runs_non_interactively_and_reports_its_fault():
-    # the jammed axis is the y-axis, from 1.35 cnc cycles (4.05 s) for 1 s
-    out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "--demo", "--duration", "7"],
+    # the jammed axis is the y-axis, from 1.35 cnc cycles (4.05 s) for 1 s; its loop of three cycles
+    # (9.07 s) restarts once within the 11 s
+    out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "--demo", "--duration", "11"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert re.search(r"<3>RAISE y-axis \(node 2\) unidentifiable: eq. 19 value \S+ <= gamma 0.515", out.stderr)
@@ -19,6 +20,8 @@ def test_demo_runs_non_interactively_and_reports_its_fault():
     # = 10 failing steps of T = 1 ms take until s + 10 ms at the earliest
     assert caught and 0.010 <= float(caught.group(1)) < 0.05
     assert "RAISE x-axis" not in out.stderr and "RAISE z-axis" not in out.stderr
+    # the restart of the loop is no fault: the jam raised everything the y-axis raised
+    assert out.stderr.count("RAISE y-axis (node 2) residual") <= 1
     assert re.search(r"summary: bus dcdiag-demo \(virtual\) up; 3 drives; \d+ steps judged", out.stdout)
 
 

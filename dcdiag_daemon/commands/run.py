@@ -432,6 +432,10 @@ class DemoMachine:
         self.seed = seed
         self.loops: list[list[list[tuple[int, bytes, bool]]]] = []
         self.fault: tuple[str, Fault] | None = None
+        # The jammed axis ends its loop behind the angle it started from (the jam held it back): at
+        # each restart of its loop the angle would leap, a jump no drive makes, which the state
+        # estimator's residual rightly calls a fault.  The demo leaves one of its steps out there.
+        self.seamed_axis = FAULTY_AXIS % len(self.profiles)
         self.started = threading.Event()
         self.t0 = 0.0
 
@@ -472,7 +476,9 @@ class DemoMachine:
                 break
             if sync:
                 bus.send(can.Message(timestamp=t, arbitration_id=SYNC_ID, data=b"", is_extended_id=False))
-            for loop in self.loops:
+            for index, loop in enumerate(self.loops):
+                if k and k % len(loop) == 0 and index == self.seamed_axis:
+                    continue  # the seam: one step unsent, so that no step is judged across it
                 for can_id, data, extended in loop[k % len(loop)]:
                     bus.send(can.Message(timestamp=t, arbitration_id=can_id, data=data, is_extended_id=extended))
             k += 1
