@@ -60,8 +60,11 @@ def test_cantools_decodes_every_simulated_frame_as_the_shipped_dbc_does(machine)
 def test_the_alarm_frames_decode_as_the_daemons_alarms(machine):
     db, _, _, alarms = machine
     decoded = [db.decode_message(m.arbitration_id, m.data) for m in can.LogReader(str(alarms))]
-    assert decoded and all(d["DriveId"] == 1 for d in decoded)  # the jammed x-axis, node 1
-    assert str(decoded[0]["Fault"]) == "unidentifiable"
+    # first the error reset every start sends (README: what a master sees), then the jammed x-axis, node 1
+    start, *faults = decoded
+    assert start["ErrorCode"] == 0 and start["DriveId"] == 0 and str(start["Fault"]) == "cleared"
+    assert faults and all(d["DriveId"] == 1 for d in faults)
+    assert str(faults[0]["Fault"]) == "unidentifiable"
 
 
 def test_cantools_own_decode_command_reads_the_bus(machine):

@@ -31,7 +31,13 @@ from .test_engine import candump_line, every_fault_log, play_in_real_time, timed
 from .virtual_daemon import live_daemon
 
 PROFILES = load_profiles([DRIVES / "x-axis.yaml"])
-DRIVE_KINDS = {FaultKind.UNIDENTIFIABLE, FaultKind.MEASURING_SYSTEM, FaultKind.LIMIT_EXCEEDED, FaultKind.NO_DATA}
+# what test_engine's every-fault log raises on the drive: its jam and sensor faults leave the model
+# (residual), its current-sensor offset moves R^ and kE^ (resistance, flux)
+DRIVE_KINDS = {FaultKind.UNIDENTIFIABLE, FaultKind.MEASURING_SYSTEM, FaultKind.LIMIT_EXCEEDED, FaultKind.NO_DATA,
+               FaultKind.RESIDUAL, FaultKind.RESISTANCE, FaultKind.FLUX}
+# A parameter change is judged against the drive's own level of seconds before (3 s of excited motion):
+# more than a freeze file's 2 s before the raise hold, so its file shows the change but cannot replay to it.
+CHANGE_KINDS = {FaultKind.RESISTANCE, FaultKind.FLUX}
 T0 = 1_797_170_000.0
 BEFORE, AFTER = 2.0, 1.0
 
@@ -83,7 +89,7 @@ def test_replay_keeps_a_file_per_raise_that_replays_to_the_same_fault(tmp_path):
         [raised] = [t for k, t in raises if k is kind and abs(t - fault["raised"]) < 2e-3]
         files.append((path, kind, raised))
     assert len({p for p, _, _ in files}) == len(files) == len(list((tmp_path / "freeze").iterdir()))
-    assert_each_file_raises_its_fault(files)
+    assert_each_file_raises_its_fault([f for f in files if f[1] not in CHANGE_KINDS])
 
 
 def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name(tmp_path):
@@ -151,9 +157,11 @@ def test_kill_9_of_the_daemon_while_a_freeze_frame_is_written(tmp_path):
     finally:
         daemon.kill()
         daemon.stderr.close()
-    [part] = (tmp_path / "freeze").glob("*.part")
-    [record] = FaultHistory(tmp_path).recent(10)
-    assert record.action == "raise" and record.freeze == f"freeze/{part.name[:-len('.part')]}"
+    # the jam raises eq. 19 and the residual at one step: a file each, each opened before its record
+    parts = list((tmp_path / "freeze").glob("*.part"))
+    records = FaultHistory(tmp_path).recent(10)
+    assert parts and records and all(r.action == "raise" for r in records)
+    assert {r.freeze for r in records} <= {f"freeze/{p.name[:-len('.part')]}" for p in parts}
     again = subprocess.run(command + ["--duration", "1"], capture_output=True, text=True, timeout=60)
-    assert "FREEZE removed 1 incomplete freeze-frame file(s) a crash left in" in again.stderr
+    assert f"FREEZE removed {len(parts)} incomplete freeze-frame file(s) a crash left in" in again.stderr
     assert not list((tmp_path / "freeze").glob("*.part"))
