@@ -35,6 +35,13 @@ class DriveView:
     estimates: dict[str, float] = field(default_factory=dict)  # what the detectors estimate of it, KIND/NAME
     carried_over: tuple[FaultKind, ...] = ()  # active before a restart or reload, not judged since
     freeze_file: str | None = None  # the freeze-frame file of its latest raise, where one is kept
+    causes: dict[str, str] = field(default_factory=dict)  # the cause each active fault's raise named, by kind
+
+    @property
+    def cause(self) -> str:
+        """The causes its active faults' raises named, in the order of ``active``; "" where none named one."""
+        return "; ".join(self.causes[k.label] for k in dict.fromkeys((*self.active, *self.carried_over))
+                         if k.label in self.causes)
 
     @property
     def name(self) -> str:
@@ -60,7 +67,8 @@ class DriveView:
         return "ok"
 
 
-def view_of(drive: Drive, index: int, freeze_file: str | None = None) -> DriveView:
+def view_of(drive: Drive, index: int, freeze_file: str | None = None,
+            causes: dict[str, str] | None = None) -> DriveView:
     d = drive.diagnosis
     return DriveView(
         index=index, profile=drive.profile, last_sample=d.last_sample, judgement=d.last_judgements[0],
@@ -69,5 +77,6 @@ def view_of(drive: Drive, index: int, freeze_file: str | None = None) -> DriveVi
         not_evaluated=dict(d.not_evaluated), malformed=dict(drive.malformed),
         incomplete_steps=drive.assembler.incomplete, minimum=d.minimum,
         minimum_time=d.minimum_time, carried_over=tuple(d.carried_over), freeze_file=freeze_file,
+        causes=dict(causes or {}),
         estimates={f"{det.kind.label}/{name}": v for det in d.detectors for name, v in det.estimates().items()},
     )

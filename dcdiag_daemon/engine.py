@@ -60,6 +60,7 @@ class HistoryWriter(Observer):
             drive=drive.name, node_id=drive.node_id, fault=event.kind.label,
             action=RAISE if event.transition is Transition.RAISE else CLEAR,
             metric=event.value, message=describe_event(drive.profile, event)[1],
+            cause=(event.cause or None) if event.transition is Transition.RAISE else None,
             freeze=drive.freeze_file if event.transition is Transition.RAISE else None))
 
 
@@ -75,6 +76,8 @@ class Engine:
         self.pipeline = pipeline
         self.freeze = freeze
         self.freeze_files: list[str | None] = [None] * len(pipeline.drives)  # each drive's latest
+        # the cause each active fault's raise named, by drive (name, node id): a reload keeps a drive's
+        self.causes: dict[tuple[str, int], dict[FaultKind, str]] = {}
         if freeze is not None:
             pipeline.capture = freeze.capture  # the pipeline keeps the frames, in the lookup it makes anyway
         self.alarms = alarms
@@ -171,6 +174,8 @@ class Engine:
                 unknown.append(record)
                 continue
             metric = record.metric if record.metric is not None else math.nan
+            if record.cause:
+                self.causes.setdefault((record.drive, record.node_id), {})[kind] = record.cause
             self.alarms.carry_over(record.node_id, kind, metric, now)
             self.line(now, 4, f"CARRIED OVER {record.drive} (node {record.node_id}) {record.fault}: "
                       f"raised {record.timestamp}, active until judged again")
@@ -186,7 +191,18 @@ class Engine:
             observer.on_line(line)
 
     def drives(self) -> tuple[DriveView, ...]:
-        return tuple(view_of(d, i, self.freeze_files[i]) for i, d in enumerate(self.pipeline.drives))
+        return tuple(self._view(d, i) for i, d in enumerate(self.pipeline.drives))
+
+    def _view(self, drive: Drive, index: int) -> DriveView:
+        causes = self.causes.get((drive.profile.name, drive.profile.node_id), {})
+        return view_of(drive, index, self.freeze_files[index], {k.label: c for k, c in causes.items()})
+
+    def _note_cause(self, drive: Drive, event: FaultEvent) -> None:
+        causes = self.causes.setdefault((drive.profile.name, drive.profile.node_id), {})
+        if event.transition is Transition.RAISE and event.cause:
+            causes[event.kind] = event.cause
+        else:
+            causes.pop(event.kind, None)
 
     def snapshot(self, now: float) -> Snapshot:
         return self.status.snapshot(self.wall(now), asdict(self.pipeline.counts), self.drives(),
@@ -238,7 +254,8 @@ class Engine:
                 index = drives.index(drive)
                 if self.freeze is not None and event.transition is Transition.RAISE:
                     self.freeze_files[index] = self._open_freeze(index, drive, event, now)
-                view = view_of(drive, index, self.freeze_files[index])
+                self._note_cause(drive, event)
+                view = self._view(drive, index)
                 wall = self.wall(now)
                 line = self.status.fault_event(view, event, wall)
                 for observer in self.observers:

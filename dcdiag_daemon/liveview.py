@@ -136,7 +136,8 @@ def _last_fault(d: DriveStatus, now: float) -> Text:
         return Text(DASH)
     style = "" if d.last_fault.endswith("cleared") else BAD
     when = "" if d.last_fault_time is None else " " + ago(now - d.last_fault_time)
-    return Text(d.last_fault, style) + Text(when, "dim")
+    cause = Text(f" ({d.cause})", BAD) if d.cause else Text("")
+    return Text(d.last_fault, style) + cause + Text(when, "dim")
 
 
 def _num(field: str, spec: str) -> Callable[[DriveStatus, float], Text]:

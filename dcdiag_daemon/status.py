@@ -56,6 +56,7 @@ class DriveStatus:
     minimum: float = math.nan  # the least eq. 19 value judged since the start
     detectors: dict[str, float] = field(default_factory=dict)  # each detector's statistic of the last step, by kind
     estimates: dict[str, float] = field(default_factory=dict)  # what the detectors estimate of the drive, KIND/NAME
+    cause: str = ""  # what the detectors named as the cause of its active faults ("" where none)
 
     @property
     def margin(self) -> float:
@@ -174,6 +175,7 @@ def _drive_status(drive: DriveView, history: _DriveHistory) -> DriveStatus:
         minimum=drive.minimum if drive.steps_judged else nan,
         detectors=dict(drive.statistics),
         estimates=dict(drive.estimates),
+        cause=drive.cause,
     )
 
 

@@ -81,7 +81,8 @@ class FaultLog(Observer):
         if event.transition is Transition.RAISE:
             faults.append({"kind": event.kind.label, "raised": now, "raised_offset": now - self.first,
                            "metric": _json_number(event.value), "cleared": None, "cleared_offset": None,
-                           "message": describe_event(drive.profile, event)[1], "freeze": drive.freeze_file})
+                           "message": describe_event(drive.profile, event)[1], "cause": event.cause or None,
+                           "freeze": drive.freeze_file})
             return
         for fault in reversed(faults):
             if fault["kind"] == event.kind.label and fault["cleared"] is None:
@@ -309,8 +310,9 @@ def summary_lines(report: dict) -> list[str]:
                      f"not evaluated: {skipped}; min eq. 19 {_eq19_text(d['minimum_eq19'])} (gamma {d['gamma']:g})")
         for f in d["faults"]:
             cleared = f"cleared at +{f['cleared_offset']:.3f} s" if f["cleared"] is not None else "still active"
+            cause = f" ({f['cause']})" if f.get("cause") else ""
             kept = f"; freeze frames {f['freeze']}" if f.get("freeze") else ""
-            lines.append(f"  {f['kind']} raised at +{f['raised_offset']:.3f} s, {cleared}{kept}")
+            lines.append(f"  {f['kind']} raised at +{f['raised_offset']:.3f} s{cause}, {cleared}{kept}")
         if not d["faults"]:
             lines.append("  no fault")
     return lines
