@@ -8,6 +8,8 @@ import argparse
 import json
 import math
 import shutil
+import subprocess
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -299,7 +301,8 @@ def test_a_calibrated_profile_is_quiet_on_fresh_runs_and_catches_what_its_table_
         calibration_runs.Batch(calibrated, trajectory, steps, tuple(fresh), result.gamma, 0))
     assert not any(r.raised_before_onset for r in quiet)
     caught = [c for c in CASES if rates[FaultCase(c.kind, c.severity).name] == 1.0]
-    fresh = calibration_runs.faulty_specs(profile, caught, 4, seed=1234, tolerances=Tolerances(), duration=3.2)
+    fresh = calibration_runs.faulty_specs(profile, caught, [4] * len(caught), seed=1234, tolerances=Tolerances(),
+                                          duration=3.2)
     runs = calibration_runs.simulate_batch(
         calibration_runs.Batch(calibrated, trajectory, steps, tuple(fresh), result.gamma, 0))
     assert all(r.detected for r in runs)
@@ -354,8 +357,44 @@ def test_the_command_writes_gamma_report_and_plot(tmp_path, capsys):
     data = json.loads(report.read_text())
     gamma = data["gamma"]
     assert load_profile(path).gamma == gamma and f"gamma = {gamma:g}" in out
+    # 60 runs: 30 serviceable; 30 over 23 cases = 1 each and the first 7 one more (hand-computed)
     assert data["false_alarms"] == 0 and data["healthy_runs"] == 30 and len(data["faults"]) == 23
+    assert [f["runs"] for f in data["faults"]] == [2] * 7 + [1] * 16 and data["runs"] == 60
     # only the gamma line and its comment changed
     changed = [line for line in path.read_text().splitlines() if line not in before.splitlines()]
     assert changed[-1] == f"  gamma: {gamma:g}" and all(line.startswith("  # ") for line in changed[:-1])
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("runs, healthy, per_case", [
+    (60, 30, [2] * 7 + [1] * 16),       # 30 faulty: 23 x 1 + 7
+    (1000, 500, [22] * 17 + [21] * 6),  # 500 faulty: 23 x 21 + 17
+    (47, 24, [1] * 23),                 # the odd run is serviceable
+    (46, 23, [1] * 23),                 # the fewest for 23 cases
+    (9, 9, []),                         # no fault cases: all serviceable
+])
+def test_split_runs_shares_out_exactly_the_runs_asked(runs, healthy, per_case):
+    assert cal.split_runs(runs, len(per_case)) == (healthy, per_case)
+
+
+def test_split_runs_refuses_too_few_naming_the_minimum():
+    with pytest.raises(ValueError, match="45 runs are too few: .* 23 fault cases .* at least 46"):
+        cal.split_runs(45, 23)
+
+
+@pytest.mark.parametrize("runs", [46, 61])
+def test_the_command_runs_exactly_the_runs_asked(tmp_path, capsys, runs):
+    report = tmp_path / "r.json"
+    assert _run_command([str(DRIVES / "x-axis.yaml"), "--runs", str(runs), "--duration", "0.6", "--workers", "1",
+                         "--report", str(report)]) == 0
+    data = json.loads(report.read_text())
+    assert data["runs"] == runs and len(data["healthy"]["c_run"]) + len(data["faulty_c_run"]) == runs
+    assert f"  {runs} runs x 0.6 s" in capsys.readouterr().out
+
+
+def test_too_few_runs_is_a_usage_error_naming_the_minimum():
+    out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "calibrate", str(DRIVES / "x-axis.yaml"),
+                          "--runs", "45"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 64 and out.stdout == ""
+    assert out.stderr == ("error: --runs: 45 runs are too few: one run of each of the 23 fault cases and as many "
+                          "serviceable runs need at least 46\n")

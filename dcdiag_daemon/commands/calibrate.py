@@ -22,7 +22,8 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from ..core.calibration import DEFAULT_DURATION, DEFAULT_RUNS, Calibration, calibrate
+from ..core.calibration import DEFAULT_DURATION, DEFAULT_RUNS, Calibration, calibrate, split_runs
+from ..core.fault_cases import default_fault_cases
 from ..core.gamma_placement import DEFAULT_MARGIN, GAMMA_DIGITS, CalibrationError
 from ..core.profile import Tolerances
 from ..errors import UsageError
@@ -127,9 +128,8 @@ def markdown_table(cal: Calibration) -> list[str]:
 
 
 def footer_line(cal: Calibration, seconds: float, workers: int) -> str:
-    runs = cal.healthy_runs + cal.runs_per_case * len(cal.rows)
-    steps = runs * int(round(cal.duration / cal.criterion.step))
-    return (f"  {runs} runs x {cal.duration:g} s ({steps:.3g} steps) in {seconds:.1f} s "
+    steps = cal.runs * int(round(cal.duration / cal.criterion.step))
+    return (f"  {cal.runs} runs x {cal.duration:g} s ({steps:.3g} steps) in {seconds:.1f} s "
             f"on {workers} worker{'s' if workers != 1 else ''}")
 
 
@@ -159,7 +159,7 @@ def report_json(cal: Calibration) -> dict:
     ]
     return {
         "profile": cal.profile, "source": cal.source, "seed": cal.seed, "duration": cal.duration,
-        "healthy_runs": cal.healthy_runs, "runs_per_fault_case": cal.runs_per_case,
+        "runs": cal.runs, "healthy_runs": cal.healthy_runs, "faulty_runs": cal.faulty_runs,
         "margin": cal.margin, "false_alarm_rate_target": cal.false_alarm_rate,
         "tolerances": describe_tolerances(cal.tolerances),
         "decision": asdict(cal.decision),
@@ -261,7 +261,7 @@ def plot(path: str, cal: Calibration) -> None:
                      label=f"least serviceable c_run = {cal.bound:.4g}")
     ax.set_xlabel("c_run: the least gamma at which the run raises (eq. 19 value, symlog)")
     ax.legend(loc="upper left", fontsize=8)
-    ax.set_title(f"{cal.profile}: {cal.healthy_runs} serviceable, {cal.runs_per_case} x {len(cal.rows)} faulty runs "
+    ax.set_title(f"{cal.profile}: {cal.healthy_runs} serviceable, {cal.faulty_runs} faulty runs over {len(cal.rows)} cases "
                  f"of {cal.duration:g} s, seed {cal.seed}", fontsize=10)
     ax_inf.set_xticks([0, 1], ["serv.", "faulty"], fontsize=8)
     ax_inf.set_xlabel("-inf\n(stalled)")
@@ -279,8 +279,10 @@ def plot(path: str, cal: Calibration) -> None:
 
 def _do_calibrate(args: argparse.Namespace) -> int:
     profile = load_profile(args.profile)
-    if args.runs < 2:
-        raise UsageError(f"--runs must be at least 2, got {args.runs}")
+    try:
+        split_runs(args.runs, len(default_fault_cases(profile)))
+    except ValueError as err:
+        raise UsageError(f"--runs: {err}") from None
     if not args.duration > 0:
         raise UsageError(f"--duration must be positive, got {args.duration:g}")
     if args.false_alarm_rate is not None and not 0.0 <= args.false_alarm_rate < 1.0:

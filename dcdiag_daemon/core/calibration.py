@@ -47,11 +47,9 @@ from .gamma_placement import DEFAULT_MARGIN, choose_gamma, effective_ratio
 from .profile import DecisionSettings, DriveProfile, Tolerances
 
 DEFAULT_RUNS = 1000
-"""Runs in all: HEALTHY_SHARE of them serviceable, the rest spread over the fault cases."""
-HEALTHY_SHARE = 0.5
+"""Runs in all: the larger half serviceable, the rest shared over the fault cases (``split_runs``)."""
 DEFAULT_DURATION = 10.0
 """Seconds of each run."""
-MIN_RUNS_PER_CASE = 2
 
 
 @dataclass
@@ -80,7 +78,6 @@ class Calibration:
     seed: int
     duration: float
     healthy_runs: int
-    runs_per_case: int
     margin: float
     false_alarm_rate: float | None
     tolerances: Tolerances
@@ -107,12 +104,37 @@ class Calibration:
     def bound_ratio(self) -> float:
         return float(effective_ratio(self.criterion, self.bound))
 
+    @property
+    def faulty_runs(self) -> int:
+        return sum(r.runs for r in self.rows)
 
-def split_runs(runs: int, cases: int) -> tuple[int, int]:
-    """(serviceable runs, runs per fault case) of ``runs`` runs in all."""
-    healthy = max(1, int(round(runs * HEALTHY_SHARE)))
-    per_case = max(MIN_RUNS_PER_CASE, (runs - healthy) // max(cases, 1)) if cases else 0
-    return healthy, per_case
+    @property
+    def runs(self) -> int:
+        """Runs in all, serviceable and faulty."""
+        return self.healthy_runs + self.faulty_runs
+
+
+def min_runs(cases: int) -> int:
+    """The fewest runs in all that ``split_runs`` can share out: one per fault case, and as many serviceable."""
+    return max(2 * cases, 1)
+
+
+def split_runs(runs: int, cases: int) -> tuple[int, list[int]]:
+    """(serviceable runs, runs of each fault case) of exactly ``runs`` runs in all.
+
+    The serviceable runs are the larger half, ``runs - runs // 2``; the other
+    ``runs // 2`` are shared over the cases, the first ``(runs // 2) % cases``
+    cases getting one more than the others.  Without fault cases every run
+    is serviceable.
+    """
+    if runs < min_runs(cases):
+        raise ValueError(f"{runs} runs are too few: one run of each of the {cases} fault cases and as many "
+                         f"serviceable runs need at least {min_runs(cases)}")
+    if not cases:
+        return runs, []
+    faulty = runs // 2
+    share, extra = divmod(faulty, cases)
+    return runs - faulty, [share + (1 if c < extra else 0) for c in range(cases)]
 
 
 def calibrate(
@@ -132,23 +154,26 @@ def calibrate(
     """Simulate the serviceable and the faulty spaces of ``profile``, place gamma, tabulate detection.
 
     The serviceable runs draw their parameters within ``profile.tolerances``.
-    ``runs`` in all are split by ``split_runs`` unless ``healthy_runs`` or
-    ``runs_per_case`` say otherwise.  ``progress(steps_done, steps_total)``
+    ``runs`` in all are split by ``split_runs`` unless ``healthy_runs`` and
+    ``runs_per_case`` (the same for every case) say otherwise.  ``progress(steps_done, steps_total)``
     is called as batches advance.  ``run_batches`` runs the simulation
     batches (default: one after the other, here); the result does not
     depend on how.
     """
     cases = list(default_fault_cases(profile) if cases is None else cases)
-    n_healthy, per_case = split_runs(runs, len(cases))
-    n_healthy = n_healthy if healthy_runs is None else healthy_runs
-    per_case = per_case if runs_per_case is None else runs_per_case
+    if healthy_runs is None or runs_per_case is None:
+        n_healthy, per_case = split_runs(runs, len(cases))
+    if healthy_runs is not None:
+        n_healthy = healthy_runs
+    if runs_per_case is not None:
+        per_case = [runs_per_case] * len(cases)
     if n_healthy < 1:
         raise ValueError("calibration needs at least one serviceable run")
     if not duration > 0.0:
         raise ValueError(f"duration must be positive; got {duration}")
     steps = int(round(duration / profile.step))
     trajectory = run_trajectory(profile, duration)
-    total = (n_healthy + per_case * len(cases)) * steps
+    total = (n_healthy + sum(per_case)) * steps
     done = 0
 
     def advance(n: int) -> None:
@@ -180,7 +205,7 @@ def calibrate(
     criterion = Criterion.from_profile(judged_profile)
     result = Calibration(
         profile=profile.name, source=profile.source, seed=seed, duration=duration, healthy_runs=n_healthy,
-        runs_per_case=per_case, margin=margin, false_alarm_rate=false_alarm_rate, tolerances=profile.tolerances,
+        margin=margin, false_alarm_rate=false_alarm_rate, tolerances=profile.tolerances,
         gamma=gamma, bound=bound, previous_gamma=profile.gamma,
         false_alarms=int(np.count_nonzero(healthy_c <= gamma)),
         healthy_c=healthy_c, healthy_c_time=np.array([r.c_time for r in healthy]),

@@ -177,11 +177,11 @@ def healthy_specs(profile: DriveProfile, runs: int, seed: int, tolerances: Toler
     return specs
 
 
-def faulty_specs(profile: DriveProfile, cases: Sequence[FaultCase], runs_per_case: int, seed: int,
+def faulty_specs(profile: DriveProfile, cases: Sequence[FaultCase], runs_per_case: Sequence[int], seed: int,
                  tolerances: Tolerances, duration: float) -> list[RunSpec]:
     specs = []
-    for c, case in enumerate(cases):
-        for j in range(runs_per_case):
+    for c, (case, runs) in enumerate(zip(cases, runs_per_case, strict=True)):
+        for j in range(runs):
             params, noise = np.random.SeedSequence(seed, spawn_key=(1, c, j)).spawn(2)
             rng = np.random.default_rng(params)
             motor = draw_motor(tolerances, profile.motor, rng)
