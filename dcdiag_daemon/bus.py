@@ -20,13 +20,22 @@ from typing import Any
 import can
 import can.cli
 
-from .errors import BusUnavailable, ConfigurationError, TransmitQueueFull
+from .errors import BusError, BusUnavailable, ConfigurationError, TransmitQueueFull
 
 DEFAULT_INTERFACE = "socketcan"
 
 
 class BusConfigError(ConfigurationError, ValueError):
     """The bus settings cannot work (unknown interface, no channel): a configuration error."""
+
+
+class NoSocketCan(BusError):
+    """The kernel cannot open a CAN socket (EAFNOSUPPORT): retrying in-process cannot help, a restart may.
+
+    A runtime failure (exit 1), not a configuration error: under systemd
+    Restart=on-failure tries again with its own backoff, so CAN modules loaded
+    later are picked up, and the journal holds one line per try.
+    """
 
 
 @dataclass(frozen=True)
@@ -110,7 +119,14 @@ def open_bus(settings: BusSettings, filter_ids: Sequence[tuple[int, bool]]) -> c
             kwargs[name] = getattr(settings, name)
     if settings.fd:
         kwargs["fd"] = True
-    return can.Bus(**kwargs)
+    try:
+        return can.Bus(**kwargs)
+    except OSError as err:
+        if settings.interface == "socketcan" and err.errno == errno.EAFNOSUPPORT:
+            raise NoSocketCan(f"BUS {settings.interface} {settings.channel}: this kernel has no SocketCAN "
+                              f"({err.strerror}, errno {err.errno}): load its CAN modules "
+                              "(modprobe can can_raw vcan) or give another -i/--interface") from None
+        raise
 
 
 def transmitter(bus: can.BusABC):

@@ -17,7 +17,8 @@ branch it is on says whose fault it is and so how the process ends
     │   └── MalformedFrame       (codec.py) a frame whose content is no measurement
     ├── BusError                 the bus failed while running (1: systemd restarts the daemon)
     │   ├── TransmitQueueFull    ENOBUFS: the frame was not sent
-    │   └── BusUnavailable       ENETDOWN, ENXIO: the frame was not sent
+    │   ├── BusUnavailable       ENETDOWN, ENXIO: the frame was not sent
+    │   └── NoSocketCan          (bus.py) EAFNOSUPPORT: the kernel has no CAN; the daemon exits
     ├── StatusSocketError        (status_socket.py) the status socket cannot be served or followed
     └── CalibrationError         (core/gamma_placement.py) the spaces cannot be separated as asked
 

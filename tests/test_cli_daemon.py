@@ -1,11 +1,15 @@
 """``dcdiag-daemon --bus`` as a process: configuration errors, signals, plain lines."""
 
+import errno
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
+
+import pytest
 
 from dcdiag_daemon import compiled
 
@@ -60,8 +64,18 @@ def test_sigterm_stops_cleanly_within_a_second_with_plain_journal_lines(tmp_path
     assert p.returncode == 0
 
 
+def _kernel_has_can() -> bool:
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except OSError as err:
+        if err.errno == errno.EAFNOSUPPORT:
+            return False
+    return True
+
+
+@pytest.mark.skipif(not _kernel_has_can(), reason="needs a kernel with CAN: without, the daemon exits at once (below)")
 def test_under_no_tui_every_line_has_a_priority_and_a_missing_bus_is_said_once(tmp_path):
-    # this machine's kernel has no CAN: opening socketcan fails at every retry
+    # no interface vcan9: opening socketcan fails (ENODEV) at every retry
     p = daemon("--bus", "vcan9", "--interface", "socketcan", "--profiles", str(DRIVES), "--no-tui",
                "--state-dir", str(tmp_path), "--duration", "3")
     out, err = p.communicate(timeout=30)
@@ -80,3 +94,17 @@ def test_the_journal_says_when_the_per_frame_path_runs_as_plain_python(tmp_path)
     assert notes == ([] if compiled() else [
         "<4>NOTE the per-frame path runs as plain Python, not compiled at install "
         "(README: The compiled per-frame path)"])
+
+
+@pytest.mark.skipif(_kernel_has_can(), reason="this kernel opens CAN sockets: the real EAFNOSUPPORT needs one without")
+def test_a_kernel_without_can_is_one_line_and_exit_1():
+    # the real kernel's refusal (EAFNOSUPPORT, errno 97), not a mock: one line naming what is missing, then exit 1
+    # for systemd's Restart=on-failure to try again later, instead of retrying unseen in the process
+    p = daemon("-i", "socketcan", "-c", "vcan0", "--profiles", str(DRIVES), "--no-tui")
+    out, err = p.communicate(timeout=30)
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert p.returncode == 1 and "Traceback" not in err
+    assert lines[-1] == ("error: BUS socketcan vcan0: this kernel has no SocketCAN (Address family not supported "
+                         "by protocol, errno 97): load its CAN modules (modprobe can can_raw vcan) or give another "
+                         "-i/--interface")
+    assert sum("cannot open" in line for line in lines) == 0

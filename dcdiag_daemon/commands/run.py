@@ -34,7 +34,7 @@ from ..core.profile import DriveProfile
 from ..core.simulator import DriveSimulator
 from ..core.trajectory import preset
 from ..daemon import Daemon, DaemonOptions, Hooks, steady_clock
-from ..errors import DcdiagError
+from ..errors import BusError, DcdiagError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK, exit_status
 from ..engine import Callbacks, HistoryWriter
 from . import positive_float, positive_int, seconds
@@ -320,6 +320,8 @@ def run_daemon(args: argparse.Namespace) -> int:
         edge.start()
     try:
         daemon.run()
+    except BusError:
+        raise  # one line saying what failed (cli.main), exit 1: systemd restarts us
     except Exception:  # noqa: BLE001 - a runtime failure: systemd restarts us
         log.exception("dcdiag-daemon failed")
         return EXIT_FAILURE
