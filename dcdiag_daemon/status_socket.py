@@ -51,6 +51,8 @@ log = logging.getLogger(__name__)
 
 DEFAULT_RUNTIME_DIRECTORY = "/run/dcdiag-daemon"
 SOCKET_NAME = "status.sock"
+DEFAULT_SOCKET_TEXT = f"$RUNTIME_DIRECTORY/{SOCKET_NAME}, else {DEFAULT_RUNTIME_DIRECTORY}/{SOCKET_NAME}"
+"""Where the socket is by default, as the daemon's and the monitor's --help say it."""
 SOCKET_MODE = 0o660
 MAX_CLIENTS = 256  # followers served at once (a campaign ran 200); each may queue up to MAX_BUFFER
 MAX_BUFFER = 256 * 1024  # bytes queued for one client before it counts as stuck (~ 25 snapshots of 8 drives)

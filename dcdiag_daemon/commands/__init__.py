@@ -39,3 +39,10 @@ def positive_float(text: str) -> float:
     if not value > 0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"expected a number above 0, got {text}")
     return value
+
+
+def add_command(subparsers, name: str, run, summary: str, description: str, **options) -> argparse.ArgumentParser:
+    """The parser of subcommand ``name``: ``summary`` in the list of commands, ``description`` in its --help."""
+    parser = subparsers.add_parser(name, help=summary, description=description, **options)
+    parser.set_defaults(run=run)
+    return parser

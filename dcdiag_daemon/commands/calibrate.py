@@ -31,6 +31,7 @@ from ..exitcodes import EXIT_FAILURE, EXIT_OK
 from ..parallel import default_workers, process_pool
 from ..profile_edit import rewrite_value, write_checked
 from ..profiles import load_profile
+from . import add_command
 
 COMMENT_MARKERS = ("# Provisional", "# Chosen by `dcdiag-daemon calibrate`")
 """A comment block right above ``gamma:`` that starts so is ours to replace on ``--write``."""
@@ -38,14 +39,12 @@ COMMENT_WIDTH = 96
 
 
 def add_subparser(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "calibrate",
-        help="choose gamma by simulating serviceable and faulty drives",
-        description="Simulate serviceable drives (parameters within tolerance bands) and faulty ones (the fault "
+    parser = add_command(
+        subparsers, "calibrate", _do_calibrate, "choose gamma by simulating serviceable and faulty drives",
+        "Simulate serviceable drives (parameters within tolerance bands) and faulty ones (the fault "
         "catalogue at graded severities, each from a random time) along the profile's trajectory, judge every "
         "run as the daemon judges it (eq. 19, debounce), place gamma between the two and print the detection "
-        "table at that gamma.",
-    )
+        "table at that gamma.")
     parser.add_argument("profile", metavar="PROFILE", help="drive profile (.yaml)")
     parser.add_argument("--runs", type=int, default=DEFAULT_RUNS, metavar="N",
                         help=f"runs in all, half serviceable, half spread over the fault cases (default {DEFAULT_RUNS})")
@@ -62,7 +61,6 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("--report", metavar="FILE.json", help="write the whole calibration as JSON")
     parser.add_argument("--plot", metavar="FILE.png", help="plot the two c_run distributions (needs matplotlib)")
     parser.add_argument("--markdown", action="store_true", help="print the detection table as Markdown")
-    parser.set_defaults(run=_do_calibrate)
 
 
 # ---------------------------------------------------------------------------

@@ -17,17 +17,15 @@ from ..errors import ProfileError
 from ..exitcodes import EXIT_OK
 from ..profiles import load_profiles
 from ..simulated_frames import FrameEncoder
+from . import add_command
 
 
 def add_subparser(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "check",
-        help="validate drive profiles",
-        description="Validate drive profiles (files, or folders of *.yaml) and print a summary "
-        "of each. Exits 0 when all are valid, 78 (EX_CONFIG) on the first error, naming file and key.",
-    )
+    parser = add_command(
+        subparsers, "check", _do_check, "validate drive profiles",
+        "Validate drive profiles (files, or folders of *.yaml) and print a summary "
+        "of each. Exits 0 when all are valid, 78 (EX_CONFIG) on the first error, naming file and key.")
     parser.add_argument("paths", nargs="+", metavar="PATH", help="profile file or folder")
-    parser.set_defaults(run=_do_check)
 
 
 def validate_for_the_bus(profiles: list[DriveProfile]) -> FrameDecoder:

@@ -23,7 +23,7 @@ from ..core.profile import DriveProfile
 from ..errors import ProfileError
 from ..exitcodes import EXIT_OK
 from ..profiles import load_profiles
-from . import check_output_path
+from . import add_command, check_output_path
 from .check import validate_for_the_bus
 from .run import node_id
 
@@ -31,18 +31,15 @@ DAEMON_NODE = "Dcdiag"
 
 
 def add_subparser(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "dbc",
-        help="write the DBC of this machine's bus (every drive's real COB-IDs)",
-        description="Write one DBC for the drives of these profiles as they are on the bus: each drive's "
+    parser = add_command(
+        subparsers, "dbc", _do_dbc, "write the DBC of this machine's bus (every drive's real COB-IDs)",
+        "Write one DBC for the drives of these profiles as they are on the bus: each drive's "
         "frames at their COB-IDs (DBC id + id_offset), the daemon's alarm frame at 0x080 + its node id, "
-        "and SYNC where a drive uses it, so that cantools decode or any DBC tool reads the whole bus.",
-    )
+        "and SYNC where a drive uses it, so that cantools decode or any DBC tool reads the whole bus.")
     parser.add_argument("profiles", nargs="+", metavar="PROFILE", help="profile file or folder")
     parser.add_argument("-o", "--output", metavar="FILE", help="write it here (default: standard output)")
     parser.add_argument("--node-id", type=node_id, default=DEFAULT_NODE_ID, metavar="N",
                         help=f"the daemon's node id, as given to it (default {DEFAULT_NODE_ID:#x})")
-    parser.set_defaults(run=_do_dbc)
 
 
 def identifier(text: str) -> str:

@@ -16,22 +16,20 @@ from pathlib import Path
 from ..errors import UsageError
 from ..exitcodes import EXIT_OK
 from ..history import CLEAR, HISTORY_FILENAME, RAISE, FaultHistory, HistoryRecord, state_directory
+from . import add_command
 
 ALL = 10**9  # records read back: the history is bounded on disk, so all of it
 COLUMNS = ("time", "drive", "fault", "metric", "cause", "cleared", "freeze")
 
 
 def add_subparser(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "faults",
-        help="list the fault history",
-        description="List the faults the daemon raised, oldest first: time (UTC), drive, fault, metric, "
-        "cause where the detectors name one, when it cleared, and its freeze-frame file.",
-    )
+    parser = add_command(
+        subparsers, "faults", _do_faults, "list the fault history",
+        "List the faults the daemon raised, oldest first: time (UTC), drive, fault, metric, "
+        "cause where the detectors name one, when it cleared, and its freeze-frame file.")
     parser.add_argument("--state-dir", metavar="DIR",
                         help="the daemon's state directory (default: $STATE_DIRECTORY, else /var/lib/dcdiag-daemon)")
     parser.add_argument("--json", action="store_true", help="a JSON array of the faults instead of a table")
-    parser.set_defaults(run=_do_faults)
 
 
 def fault_list(records: list[HistoryRecord], directory: Path) -> list[dict]:

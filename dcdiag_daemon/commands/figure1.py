@@ -17,22 +17,20 @@ from ..core.model_arrays import det_state_matrix_array, det_state_matrix_squared
 from ..core.profile import DriveProfile
 from ..exitcodes import EXIT_FAILURE, EXIT_OK
 from ..profiles import load_profile
+from . import add_command
 
 RAMP_RATE = 50.0  # rad/s per second, as in the paper's Figure 1
 SPAN = 2.5  # ramp until 2.5 x nominal speed, past the zero crossing at ~2 x
 
 
 def add_subparser(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "figure1",
-        help="reproduce the paper's Figure 1 for a profile",
-        description="det A~ and det(A~ A~) against the planned speed w*(k+1) = 50 t rad/s, "
-        "with the measured speed held at the profile's nominal speed.",
-    )
+    parser = add_command(
+        subparsers, "figure1", _do_figure1, "reproduce the paper's Figure 1 for a profile",
+        "det A~ and det(A~ A~) against the planned speed w*(k+1) = 50 t rad/s, "
+        "with the measured speed held at the profile's nominal speed.")
     parser.add_argument("profile", metavar="PROFILE", help="drive profile (.yaml)")
     parser.add_argument("--csv", required=True, metavar="FILE", help="write time,w_planned,det_A,det_AA here")
     parser.add_argument("--out", metavar="FILE.png", help="also plot both curves (needs matplotlib)")
-    parser.set_defaults(run=_do_figure1)
 
 
 def figure1_curves(profile: DriveProfile) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -31,6 +31,7 @@ from ..engine import Observer
 from ..profile_edit import rewrite_value, write_checked
 from ..profiles import load_profile
 from ..units import parse_quantity
+from . import add_command
 from .replay import Replay, replay_file
 
 COMMENT_MARKER = "# Identified by `dcdiag-daemon identify`"
@@ -42,13 +43,11 @@ QUANTITY = {"R": "resistance", "L": "inductance", "kE": "torque constant", "kM":
 
 
 def add_subparser(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "identify",
-        help="estimate a drive's motor parameters from a recorded run",
-        description="Estimate R, L, kE, kM, J and kfr of a serviceable drive by least squares over a recorded "
+    parser = add_command(
+        subparsers, "identify", _do_identify, "estimate a drive's motor parameters from a recorded run",
+        "Estimate R, L, kE, kM, J and kfr of a serviceable drive by least squares over a recorded "
         "log (any format replay reads), on the electrical and mechanical equations of the paper's model, each "
-        "with its 95 %% interval and a verdict; --write puts the identified values into the profile.",
-    )
+        "with its 95 %% interval and a verdict; --write puts the identified values into the profile.")
     parser.add_argument("log", metavar="LOG", help="recorded log of the drive moving")
     parser.add_argument("--profile", required=True, metavar="PROFILE", help="the drive's profile (.yaml)")
     parser.add_argument("--node", type=lambda t: int(t, 0), metavar="N",
@@ -58,7 +57,6 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("--report", metavar="FILE.json", help="write the identification as JSON")
     parser.add_argument("--plot", metavar="FILE.png",
                         help="plot measured and model-predicted current and speed, and the residuals")
-    parser.set_defaults(run=_do_identify)
 
 
 REFUSED = (FaultKind.MEASURING_SYSTEM, FaultKind.LIMIT_EXCEEDED)

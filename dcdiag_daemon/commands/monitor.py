@@ -20,24 +20,22 @@ from ..exitcodes import EXIT_FAILURE, EXIT_OK, exit_status
 from ..liveview import FleetView, LiveView
 from ..reporting import one_line
 from ..sparkplug.settings import add_broker_arguments, subscriber_settings
-from ..status_socket import DEFAULT_RUNTIME_DIRECTORY, SOCKET_NAME, default_socket_path, follow
+from ..status_socket import DEFAULT_SOCKET_TEXT, default_socket_path, follow
 from ..status import Snapshot, fleet_summary, summary_line
+from . import add_command
 
 SUMMARY_INTERVAL = 1.0  # s between summary lines off a terminal
 FLEET_REDRAW = 0.25  # s between redraws of the fleet view
 
 
 def add_subparser(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "monitor",
-        help="show the live view of a running daemon",
-        description="Follow a running dcdiag-daemon through its status socket and show its live view; "
+    parser = add_command(
+        subparsers, "monitor", _do_monitor, "show the live view of a running daemon",
+        "Follow a running dcdiag-daemon through its status socket and show its live view; "
         "needs no access to the bus. Off a terminal, print one summary line a second. "
-        "Exits 0 on Ctrl-C, 1 when no daemon listens or it goes away.",
-    )
+        "Exits 0 on Ctrl-C, 1 when no daemon listens or it goes away.")
     parser.add_argument("--socket", metavar="PATH",
-                        help=f"the daemon's status socket (default: $RUNTIME_DIRECTORY/{SOCKET_NAME}, "
-                        f"else {DEFAULT_RUNTIME_DIRECTORY}/{SOCKET_NAME})")
+                        help=f"the daemon's status socket (default: {DEFAULT_SOCKET_TEXT})")
     fleet = parser.add_argument_group(
         "fleet (every gateway publishing to a broker, read-only; credentials from --mqtt-credentials FILE "
         "or $DCDIAG_MQTT_USERNAME/$DCDIAG_MQTT_PASSWORD)")
@@ -45,7 +43,6 @@ def add_subparser(subparsers) -> None:
                        "or mqtts://HOST[:PORT] instead of one daemon's socket")
     fleet.add_argument("--group", metavar="ID", help="only this Sparkplug group (default: every group)")
     add_broker_arguments(fleet)
-    parser.set_defaults(run=_do_monitor)
 
 
 def show_live(snapshots: Iterable[Snapshot], console: Console) -> None:

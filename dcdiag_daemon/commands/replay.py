@@ -25,7 +25,7 @@ from ..core.decision import Transition
 from ..core.diagnosis import FaultEvent
 from ..drivestate import DriveView
 from ..engine import Engine, Observer
-from . import LOG_CHANNEL, check_output_path, seconds
+from . import LOG_CHANNEL, add_command, check_output_path, seconds
 from .check import validate_for_the_bus
 from ..errors import DcdiagError, UsageError
 from ..exitcodes import EXIT_OK
@@ -40,13 +40,11 @@ from ..trace import StepTrace
 from ..traceplot import plot_trace
 
 def add_subparser(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "replay",
-        help="judge a recorded log as the live daemon would",
-        description="Feed a recorded log (any format python-can reads: candump .log, .asc, .blf, .csv, .db, "
+    parser = add_command(
+        subparsers, "replay", _do_replay, "judge a recorded log as the live daemon would",
+        "Feed a recorded log (any format python-can reads: candump .log, .asc, .blf, .csv, .db, "
         ".trc, .mf4 with asammdf, each also .gz) through the daemon's pipeline with the "
-        "log's timestamps as its clock.",
-    )
+        "log's timestamps as its clock.")
     parser.add_argument("file", metavar="FILE", help="recorded log")
     parser.add_argument("--profiles", nargs="+", required=True, metavar="PATH", help="profile files or folders")
     parser.add_argument("--output", metavar="FILE", help="write the alarm frames the daemon would have sent")
@@ -66,7 +64,6 @@ def add_subparser(subparsers) -> None:
                         help=f"with --freeze-dir: S seconds after it (default {DEFAULT_AFTER:g})")
     parser.add_argument("--node-id", type=lambda t: int(t, 0), default=DEFAULT_NODE_ID, metavar="N",
                         help=f"the daemon's node id for the alarm frames (default {DEFAULT_NODE_ID:#x})")
-    parser.set_defaults(run=_do_replay)
 
 
 class FaultLog(Observer):

@@ -50,7 +50,7 @@ from ..simulated_frames import FrameEncoder, SimulatedDrive, common_step
 from ..sparkplug.settings import DEFAULT_RATE as DEFAULT_MQTT_RATE, add_broker_arguments
 from ..sparkplug.settings import config_path as mqtt_config_path, resolve as resolve_mqtt
 from ..status import clock_text, summary_line
-from ..status_socket import StatusServer, StatusSocketError, default_socket_path
+from ..status_socket import DEFAULT_SOCKET_TEXT, StatusServer, StatusSocketError, default_socket_path
 
 DEFAULT_PROFILES = "/etc/dcdiag"
 DEMO_DURATION = 15.0  # s the demo runs without a terminal and without --duration
@@ -102,8 +102,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     freeze.add_argument("--freeze-max-mb", type=positive_float, default=DEFAULT_MAX_MB, metavar="MB",
                         help=f"and at most MB megabytes of them (default {DEFAULT_MAX_MB:g})")
     daemon.add_argument("--status-socket", metavar="PATH",
-                        help="where `dcdiag-daemon monitor` connects (default: $RUNTIME_DIRECTORY/status.sock, "
-                        "else /run/dcdiag-daemon/status.sock)")
+                        help=f"where `dcdiag-daemon monitor` connects (default: {DEFAULT_SOCKET_TEXT})")
     daemon.add_argument("--no-tui", action="store_true",
                         help="plain lines with syslog priorities, as under journald")
     daemon.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")

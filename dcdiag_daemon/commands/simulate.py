@@ -13,7 +13,7 @@ import can
 from ..bus import BUS_FLAG_DESTS, add_bus_arguments, open_bus, settings_from_args
 from ..core.faults import CATALOGUE, FaultSpecError, parse_fault
 from ..core.trajectory import PRESETS
-from . import LOG_CHANNEL, check_output_path
+from . import LOG_CHANNEL, add_command, check_output_path
 from ..errors import UsageError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK
 from ..logfiles import WRITE_SUFFIXES, check_log_path
@@ -26,16 +26,14 @@ from .check import validate_for_the_bus
 def add_subparser(subparsers) -> None:
     catalogue = "\n".join(f"  {name:24} {text}" for name, text in CATALOGUE.items())
     trajectories = "\n".join(f"  {name:10} {text}" for name, text in PRESETS.items())
-    parser = subparsers.add_parser(
-        "simulate",
-        help="play simulated drives onto a bus or into a log file",
+    parser = add_command(
+        subparsers, "simulate", _do_simulate, "play simulated drives onto a bus or into a log file",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="The core's simulator plays each profile's drive along its trajectory and emits the "
         "frames of the profile's layout (and SYNC) at the profile's step: in real time on a bus, or as "
         "fast as possible into a log file whose format follows its suffix (.log candump, .asc, .blf).",
         epilog=f"fault specs, [DRIVE=]KIND[:SEVERITY][@START[-END]] (no DRIVE: every drive):\n{catalogue}\n\n"
-        f"trajectories:\n{trajectories}",
-    )
+        f"trajectories:\n{trajectories}")
     parser.add_argument("profiles", nargs="+", metavar="PROFILE", help="profile file or folder")
     parser.add_argument("--fault", action="append", default=[], metavar="SPEC", help="inject a fault (repeatable)")
     parser.add_argument("--duration", type=float, required=True, metavar="S", help="seconds to simulate")
@@ -45,7 +43,6 @@ def add_subparser(subparsers) -> None:
                         help="write a log file (.log, .asc, .blf, .csv, .trc, .mf4 with asammdf; each also .gz), not the bus; without it, the frames go to the "
                         "bus of the flags below or python-can's configuration, in real time")
     add_bus_arguments(parser)
-    parser.set_defaults(run=_do_simulate)
 
 
 def parse_faults(specs: list[str], names: list[str]) -> dict[str, list]:
