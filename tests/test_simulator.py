@@ -217,7 +217,7 @@ SERVICEABLE = [1.0, 1.15, 0.9]  # true parameters at nominal and at +-10-20 %
 
 @pytest.mark.parametrize(
     "profile, name",
-    [(ISERMANN, "ramps"), (ISERMANN, "reversal"), (ISERMANN, "cnc"), (LARGE, "cnc")],
+    [(ISERMANN, "ramps"), (ISERMANN, "reversal"), (ISERMANN, "cnc"), (LARGE, "cnc"), (ISERMANN, "cruise")],
 )
 def test_healthy_drive_tracks_its_setpoints_and_keeps_the_ratio_far_below_2(profile, name):
     trajectory = preset(name, profile)

@@ -111,6 +111,20 @@ def test_cnc_preset_cuts_at_feed_speed_dwells_and_returns_to_its_start():
     assert cnc.displacement() == pytest.approx(0.0, abs=1e-9)
 
 
+def test_cruise_preset_holds_nominal_speed_while_the_load_steps_between_levels():
+    cruise = preset("cruise", ISERMANN)
+    loaded = [i for i, m in enumerate(cruise.loads) if m != 0.0]
+    # stall torque kM * I_max = 0.33 * 8 = 2.64 N*m; the levels 0.1, 0.3, 0.15, 0.4, 0.05, 0.25 of it
+    np.testing.assert_allclose([cruise.loads[i] for i in loaded], [0.264, 0.792, 0.396, 1.056, 0.132, 0.66])
+    assert loaded == list(range(loaded[0], loaded[0] + 6))  # one unbroken cruise
+    for i in loaded:
+        assert cruise.speeds[i] == cruise.speeds[i + 1] == pytest.approx(150.0)
+        assert cruise.times[i + 1] - cruise.times[i] == pytest.approx(1.5)
+    # dwell 0.1 s, ramp 150 / 687.5 s, cruise 9 s, ramp down, dwell 0.5 s
+    assert cruise.duration == pytest.approx(0.1 + 2 * 150.0 / 687.5 + 9.0 + 0.5)
+    assert cruise.acceleration([5.0]) == pytest.approx([0.0])
+
+
 def test_unknown_preset_names_the_known_ones():
     with pytest.raises(ValueError, match="'milling'.*ramps, reversal, cnc"):
         preset("milling", ISERMANN)

@@ -31,10 +31,20 @@ kM*I_max/J, leaving the rest of the current for friction, load and control."""
 CUTTING_TORQUE_SHARE = 0.25
 """The "cnc" preset's cutting torque as a share of the stall torque kM*I_max."""
 
+CRUISE_LOAD_SHARES = (0.1, 0.3, 0.15, 0.4, 0.05, 0.25)
+"""The "cruise" preset's load levels, in this order, as shares of the stall torque kM*I_max.
+
+The steps go up and down by different amounts, so that the current takes
+several levels at one speed (R and kE then separate in eq. 2); the highest
+leaves 0.6 of the stall torque for friction, control and an overload."""
+CRUISE_LOAD_SECONDS = 1.5
+"""How long the "cruise" preset holds each load level (s)."""
+
 PRESETS = {
     "ramps": "ramp to nominal speed, cruise, down to half, cruise, up again, stop, dwell",
     "reversal": "ramp to +nominal, cruise, reverse through zero to -nominal, cruise, stop, dwell",
     "cnc": "machining cycle: rapid, feed with cutting load, stop, dwell, rapid return to start, dwell",
+    "cruise": "spindle or conveyor: ramp to nominal speed, long cruise as the load steps between levels, stop, dwell",
 }
 """Names of the preset trajectories with a one-line description each."""
 
@@ -184,4 +194,10 @@ def preset(name: str, profile: DriveProfile) -> Trajectory:
         if cruise > 0.0:
             back = back.hold(cruise)
         return back.ramp_to(0.0, a).dwell(0.3)
+    if name == "cruise":
+        stall = profile.motor.kM * profile.limits.current
+        cruise = start.ramp_to(w, a)
+        for share in CRUISE_LOAD_SHARES:
+            cruise = cruise.hold(CRUISE_LOAD_SECONDS, load=share * stall)
+        return cruise.ramp_to(0.0, a).dwell(0.5)
     raise ValueError(f"unknown trajectory preset {name!r}; expected one of {', '.join(PRESETS)}")
