@@ -178,14 +178,16 @@ def healthy_specs(profile: DriveProfile, runs: int, seed: int, tolerances: Toler
 
 
 def faulty_specs(profile: DriveProfile, cases: Sequence[FaultCase], runs_per_case: Sequence[int], seed: int,
-                 tolerances: Tolerances, duration: float) -> list[RunSpec]:
+                 tolerances: Tolerances, duration: float,
+                 onset_window: tuple[float, float] = ONSET_WINDOW) -> list[RunSpec]:
+    """Runs j of each case c; each fault starts at a whole ms drawn within ``onset_window`` of ``duration``."""
     specs = []
     for c, (case, runs) in enumerate(zip(cases, runs_per_case, strict=True)):
         for j in range(runs):
             params, noise = np.random.SeedSequence(seed, spawn_key=(1, c, j)).spawn(2)
             rng = np.random.default_rng(params)
             motor = draw_motor(tolerances, profile.motor, rng)
-            onset = round(float(rng.uniform(*ONSET_WINDOW)) * duration, 3)  # whole ms
+            onset = round(float(rng.uniform(*onset_window)) * duration, 3)  # whole ms
             specs.append(RunSpec(motor, c, case.fault(onset), noise))
     return specs
 
