@@ -321,11 +321,27 @@ def make_tasks(profiles: Sequence[DriveProfile], trajectories: Sequence[str], ru
 
 
 def run_tasks(tasks: Sequence[Task], workers: int) -> list[Outcome]:
-    """Every task's outcomes in task order; on ``workers`` processes (forked) where more than one."""
+    """Every task's outcomes in task order; on ``workers`` processes (forked) where more than one.
+
+    Each task done (in order) is a line on stderr.
+    """
+    started = time.perf_counter()
+    out: list[Outcome] = []
+
+    def done(i: int, outcomes: list[Outcome]) -> None:
+        out.extend(outcomes)
+        t = tasks[i]
+        print(f"task {i + 1} of {len(tasks)} done: {t.profile.name} {t.trajectory}, {len(t.specs)} runs "
+              f"({time.perf_counter() - started:.0f} s)", file=sys.stderr, flush=True)
+
     if workers <= 1 or len(tasks) <= 1:
-        return [o for t in tasks for o in judge_task(t)]
+        for i, task in enumerate(tasks):
+            done(i, judge_task(task))
+        return out
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
-        return [o for outcomes in pool.map(judge_task, tasks) for o in outcomes]
+        for i, outcomes in enumerate(pool.map(judge_task, tasks)):
+            done(i, outcomes)
+    return out
 
 
 # --- tables ---
