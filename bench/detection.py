@@ -52,7 +52,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from dcdiag_daemon.codec import SHIPPED_DRIVES, FrameDecoder
+from dcdiag_daemon.codec import FrameDecoder
 from dcdiag_daemon.core.calibration import calibrate
 from dcdiag_daemon.core.calibration_runs import RunSpec, faulty_specs, healthy_specs, run_trajectory
 from dcdiag_daemon.core.decision import FaultKind, Transition
@@ -60,7 +60,7 @@ from dcdiag_daemon.core.diagnosis import DriveDiagnosis, FaultEvent
 from dcdiag_daemon.core.estimator import Resolution
 from dcdiag_daemon.core.fault_cases import FaultCase
 from dcdiag_daemon.core.parameters import KE_INDEX, R_INDEX
-from dcdiag_daemon.core.profile import DriveProfile
+from dcdiag_daemon.core.profile import DriveProfile, MotorParameters
 from dcdiag_daemon.core.sample import Sample
 from dcdiag_daemon.core.simulator import DriveSimulator
 from dcdiag_daemon.parallel import process_pool
@@ -225,12 +225,12 @@ def _estimates(diagnosis: DriveDiagnosis) -> dict[str, float]:
 
 
 def judge_task(task: Task) -> list[Outcome]:
+    """Simulate the task's runs as one batch, feed each run's steps to a diagnosis of its own, keep its events."""
     profile, n = task.profile, len(task.specs)
     step = profile.step
     resolution = resolution_of(profile)
-    motors_ = [s.motor for s in task.specs]
-    true_motor = type(motors_[0])(**{k: np.array([getattr(m, k) for m in motors_])
-                                     for k in motors_[0].__dataclass_fields__})
+    true_motor = MotorParameters(**{k: np.array([getattr(s.motor, k) for s in task.specs])
+                                    for k in MotorParameters.__dataclass_fields__})
     trajectory = run_trajectory(replace(profile, trajectory=task.trajectory), SECONDS)
     sim = DriveSimulator(profile, trajectory, runs=n, true_motor=true_motor,
                          faults=[(s.fault,) if s.fault is not None else () for s in task.specs],
@@ -468,40 +468,44 @@ def confusion_table(outcomes: Sequence[Outcome], case_list: Sequence[Case]) -> l
     return lines
 
 
-def misses(outcomes: Sequence[Outcome], case_list: Sequence[Case], seed: int) -> list[str]:
-    """Every run missed or misnamed, with what reproduces it."""
-    expected = {c.name: c.expected for c in case_list}
-    must_name = {c.name: c.must_name for c in case_list}
-    lines = []
+def misses(outcomes: Sequence[Outcome], seed: int) -> list[str]:
+    """The faulty runs that raised nothing after their onset, per profile, trajectory and fault: their runs j
+    (with the seed, what reproduces them) and onsets, and what had raised before the onset."""
+    groups: dict[tuple[str, str, str], list[Outcome]] = {}
     for o in outcomes:
-        if o.label == "serviceable":
-            continue
-        if not o.detected:
-            what = "missed"
-        elif o.named != expected[o.label] and (o.named is not None or must_name[o.label]):
-            what = f"named {o.named or 'no cause'}"
-        else:
-            continue
-        lines.append(f"- {o.profile} {o.trajectory} {o.label} run {o.run} (seed {seed}), onset {o.onset:.3f} s: "
-                     f"{what}; raises after onset: "
-                     + (", ".join([f"{k} +{1e3 * (t - o.onset):.0f} ms" for t, k, tr, _ in o.events
-                                   if tr == "raise" and t >= o.onset][:5]) or "none"))
+        if o.label != "serviceable" and not o.detected:
+            groups.setdefault((o.profile, o.trajectory, o.label), []).append(o)
+    lines = []
+    for (profile, trajectory, label), runs in groups.items():
+        before = sorted({k for o in runs for _, k in o.false_raises})
+        lines.append(f"- {profile} {trajectory} {label}: run{'s' if len(runs) > 1 else ''} "
+                     f"{', '.join(str(o.run) for o in runs)} (seed {seed}; onsets "
+                     f"{', '.join(f'{o.onset:.3f}' for o in runs)} s)"
+                     + (f"; already raised before the onset: {', '.join(before)}" if before else ""))
     return lines
 
 
 def false_alarm_lines(outcomes: Sequence[Outcome], trajectories: Sequence[str], seed: int) -> list[str]:
+    """The serviceable runs' raises per trajectory, then per profile that raised: when, and three examples."""
     lines = ["| trajectory | serviceable runs | steps | runs that raised | raises by kind |", "|---|---|---|---|---|"]
     details = []
     for trajectory in trajectories:
         mine = [o for o in outcomes if o.label == "serviceable" and o.trajectory == trajectory]
-        raised = [o for o in mine if o.false_raises]
         kinds = Counter(k for o in mine for _, k in o.false_raises)
-        lines.append(f"| {trajectory} | {len(mine)} | {sum(o.steps for o in mine):.3g} | {len(raised)} | "
+        lines.append(f"| {trajectory} | {len(mine)} | {sum(o.steps for o in mine):.3g} | "
+                     f"{sum(bool(o.false_raises) for o in mine)} | "
                      + (", ".join(f"{k} {n}" for k, n in sorted(kinds.items())) or "none") + " |")
-        for o in raised:
-            causes = "; ".join(f"{k} at {t:.3f} s" + (f" ({c})" if c else "") for t, k, tr, c in o.events
-                               if tr == "raise")
-            details.append(f"- {o.profile} {trajectory} serviceable run {o.run} (seed {seed}): {causes}")
+        for profile in dict.fromkeys(o.profile for o in mine):
+            raised = [o for o in mine if o.profile == profile and o.false_raises]
+            if not raised:
+                continue
+            times = [t for o in raised for t, _ in o.false_raises]
+            examples = "; ".join(f"run {o.run}: " + ", ".join(f"{k} at {t:.3f} s" + (f" ({c})" if c else "")
+                                                               for t, k, tr, c in o.events if tr == "raise")
+                                 for o in raised[:3])
+            details.append(f"- {profile} on {trajectory} (seed {seed}): {len(raised)} of "
+                           f"{sum(o.profile == profile for o in mine)} runs raised, at {min(times):.3f}-"
+                           f"{max(times):.3f} s; {examples}")
     return lines + ([""] + details if details else [])
 
 
@@ -528,18 +532,18 @@ def report(faulty: Sequence[Outcome], serviceable: Sequence[Outcome], case_list:
            trajectories: Sequence[str], seed: int) -> list[str]:
     detected = sum(o.detected for o in faulty)
     named = sum(o.detected and o.named == c.expected for o in faulty for c in case_list if c.name == o.label)
-    lines = ["## Targets", "", *target_lines(faulty, serviceable, case_list, trajectories), "",
-             f"## Detection ({len(faulty)} faulty runs: {detected} detected, {named} named right)", "",
+    lines = ["#### Targets", "", *target_lines(faulty, serviceable, case_list, trajectories), "",
+             f"#### Detection ({len(faulty)} faulty runs: {detected} detected, {named} named right)", "",
              *detection_table(faulty, case_list, trajectories), "",
-             "## Runs detected per profile (cnc · cruise)", "", *profile_table(faulty, case_list, trajectories), "",
-             "## Confusion: true fault x named cause (all trajectories)", "",
+             "#### Runs detected per profile (cnc · cruise)", "", *profile_table(faulty, case_list, trajectories), "",
+             "#### Confusion: true fault x named cause (all trajectories)", "",
              *confusion_table(faulty, case_list), "",
-             "## Serviceable drives: false alarms", "", *false_alarm_lines(serviceable, trajectories, seed), "",
-             f"## Parameter estimates of serviceable drives after {ESTIMATE_AT:g} s of cnc", "",
+             "#### Serviceable drives: false alarms", "", *false_alarm_lines(serviceable, trajectories, seed), "",
+             f"#### Parameter estimates of serviceable drives after {ESTIMATE_AT:g} s of cnc", "",
              *estimate_lines(serviceable)]
-    missed = misses(faulty, case_list, seed)
+    missed = misses(faulty, seed)
     if missed:
-        lines += ["", "## Runs missed or misnamed", "", *missed]
+        lines += ["", "#### Runs missed", "", *missed]
     return lines
 
 

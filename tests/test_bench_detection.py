@@ -87,9 +87,8 @@ def test_a_quick_run_prints_the_tables_and_writes_every_run(tmp_path):
                            "--trajectories", "cnc", "--serviceable-steps", "20000", "--json", str(out)],
                           cwd=REPO, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    for heading in ("## Targets", "## Detection", "## Confusion", "## Serviceable drives: false alarms",
-                    "## Parameter estimates"):
-        assert heading in done.stdout
+    for heading in ("Targets", "Detection", "Confusion", "Serviceable drives: false alarms", "Parameter estimates"):
+        assert f"#### {heading}" in done.stdout
     runs = json.loads(out.read_text())["outcomes"]
     labels = sorted(o["label"] for o in runs)
     # one run of each fault whose name holds 'resistance' or 'dropout', one serviceable run of 20 s
