@@ -431,7 +431,8 @@ class _StormBus:
         return msg
 
     def send(self, msg, timeout=None):
-        self.sent.append((self.clocks.mono, msg.data[3], msg.data[4]))  # DriveId, Fault (drives/dcdiag.dbc)
+        if msg.arbitration_id == ALARM_ID:  # not the heartbeat
+            self.sent.append((self.clocks.mono, msg.data[3], msg.data[4]))  # DriveId, Fault (drives/dcdiag.dbc)
 
     def set_filters(self, filters):
         pass

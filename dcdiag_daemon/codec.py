@@ -25,6 +25,7 @@ from .errors import DataError, ProfileError
 
 SYNC_ID = 0x080  # CANopen SYNC
 EMCY_BASE = 0x080  # CANopen EMCY: 0x080 + node id
+HEARTBEAT_BASE = 0x700  # CANopen NMT error control (heartbeat, boot-up): 0x700 + node id
 EXTENDED: Final = 1 << 31  # route key bit of 29-bit frames
 MAX_STANDARD_ID: Final = 0x7FF  # 11 bits
 MAX_EXTENDED_ID: Final = 0x1FFFFFFF  # 29 bits
@@ -274,3 +275,19 @@ def _metric_raw(metric: float) -> int:
     if math.isinf(metric):
         return -32768 if metric < 0 else 32767
     return max(-32768, min(32767, round(metric / METRIC_SCALE)))
+
+
+# -- the heartbeat (DcdiagHeartbeat of drives/dcdiag.dbc) -------------------
+
+# CiA 301 NMT states as a heartbeat carries them (one byte; bit 7 is node guarding's toggle, 0 here)
+NMT_BOOT_UP: Final = 0x00
+NMT_OPERATIONAL: Final = 0x05
+
+
+def heartbeat_can_id(node_id: int) -> int:
+    return HEARTBEAT_BASE + node_id
+
+
+def encode_heartbeat(state: int) -> bytes:
+    """The one data byte of a heartbeat (or, with ``NMT_BOOT_UP``, the boot-up message)."""
+    return bytes((state,))

@@ -23,6 +23,7 @@ from .alarms import AlarmSender
 from .bus import filters_for, transmitter
 from .engine import Engine, Observer
 from .freeze.recorder import FreezeRecorder
+from .heartbeat import DEFAULT_HEARTBEAT_MS, Heartbeat
 from .logclock import LogClock
 from .errors import BusUnavailable
 from .pipeline import Pipeline
@@ -48,6 +49,7 @@ class DaemonOptions:
     max_alarm_rate: int = 20
     alarm_repeat: float = 5.0
     summary_interval: float = 5.0
+    heartbeat_ms: int = DEFAULT_HEARTBEAT_MS  # the CiA 301 heartbeat's period; 0: none
     backoff: tuple[float, ...] = (0.2, 0.5, 1.0, 2.0, 5.0)
 
 
@@ -94,6 +96,9 @@ class Daemon:
                              max_rate=options.max_alarm_rate, repeat_interval=options.alarm_repeat, clock=clock)
         self.engine = Engine(pipeline, sender, bus_name, bitrate, now, observers, wall=lambda now: wall(),
                              freeze=freeze)
+        # none listen-only, which sends no frame at all
+        self.heartbeat = (Heartbeat(options.node_id, options.heartbeat_ms / 1000)
+                          if options.heartbeat_ms and not options.listen_only else None)
         self.log_clock = LogClock()
         self._wall_offset = self._offset_before = now - wall()
         self.reloader = Reloader(self.hooks.reload) if self.hooks.reload is not None else None
@@ -170,6 +175,8 @@ class Daemon:
 
     def _periodic(self, now: float) -> None:
         engine = self.engine
+        if self.heartbeat is not None and engine.healthy:
+            self.heartbeat.tick(now)  # on every pass, not only at the engine's: it keeps its own period
         up = self.engine.status.bus_state == "up"
         if not engine.tick(now, self._heard_until if up else None):
             return
@@ -215,6 +222,8 @@ class Daemon:
             return
         self._retry = 0
         self.engine.alarms.transmit = None if self.options.listen_only else transmitter(self.bus)
+        if self.heartbeat is not None:
+            self.heartbeat.transmit = transmitter(self.bus)
         self._bus_up(self.clock())  # silence counts from when the bus is open, which may take a while
         if not self._ready:
             self._ready = True
@@ -247,6 +256,8 @@ class Daemon:
     def _close(self) -> None:
         if self.bus is not None:
             self.engine.alarms.transmit = None if self.options.listen_only else _no_bus
+            if self.heartbeat is not None:
+                self.heartbeat.transmit = None  # none due while there is no bus, and none after the stop
             try:
                 self.bus.shutdown()
             except Exception as err:  # noqa: BLE001

@@ -63,7 +63,8 @@ class Bus(ScriptedBus):
         return super().recv(timeout)
 
     def send(self, msg, timeout=None):
-        self.sent.append((self.clock.t, DB.decode_message(msg.arbitration_id, msg.data)))
+        if msg.arbitration_id != 0x700 + 0x7E:  # the alarms, not the heartbeat (tests/test_heartbeat.py)
+            self.sent.append((self.clock.t, DB.decode_message(msg.arbitration_id, msg.data)))
 
 
 def run(profiles, script, history, clock, reload=None, restore=False, repeat=5.0, daemon_ref=None):

@@ -42,7 +42,8 @@ class ScriptedBus:
         self.script = list(script)
         self.clock = clock
         self.daemon_ref = daemon_ref
-        self.sent = []
+        self.sent = []  # the alarm frames
+        self.heartbeats = []  # (the clock when sent, the frame)
         self.send_error = send_error
         self.filters = None
         self.closed = False
@@ -63,7 +64,10 @@ class ScriptedBus:
     def send(self, msg, timeout=None):
         if self.send_error is not None:
             raise self.send_error
-        self.sent.append(msg)
+        if msg.arbitration_id == 0x700 + 0x7E:  # CiA 301 heartbeat of node 0x7E
+            self.heartbeats.append((self.clock.t, msg))
+        else:
+            self.sent.append(msg)
 
     def set_filters(self, filters):
         self.filters = filters

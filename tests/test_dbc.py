@@ -36,7 +36,7 @@ def machine(tmp_path_factory):
 def test_every_drive_frame_is_at_its_cob_id(machine):
     db = machine[0]
     ids = {m.name: m.frame_id for m in db.messages}
-    assert ids == {"SYNC": 0x080, "DcdiagAlarm": 0x080 + 0x7E,
+    assert ids == {"SYNC": 0x080, "DcdiagAlarm": 0x080 + 0x7E, "DcdiagHeartbeat": 0x700 + 0x7E,
                    "TPDO1_x_axis": 0x180 + 1, "TPDO2_x_axis": 0x280 + 1,
                    "TPDO1_y_axis": 0x180 + 2, "TPDO2_y_axis": 0x280 + 2,
                    "TPDO1_z_axis": 0x180 + 3, "TPDO2_z_axis": 0x280 + 3}
@@ -65,6 +65,13 @@ def test_the_alarm_frames_decode_as_the_daemons_alarms(machine):
     assert start["ErrorCode"] == 0 and start["DriveId"] == 0 and str(start["Fault"]) == "cleared"
     assert faults and all(d["DriveId"] == 1 for d in faults)
     assert str(faults[0]["Fault"]) == "unidentifiable"
+
+
+def test_the_heartbeat_decodes_as_cia_301_nmt_states(machine):
+    db = machine[0]
+    # CiA 301: 0x700 + node id, one byte; 0x00 the boot-up message, 0x05 operational
+    assert str(db.decode_message(0x77E, b"\x00")["NmtState"]) == "boot_up"
+    assert str(db.decode_message(0x77E, b"\x05")["NmtState"]) == "operational"
 
 
 def test_cantools_own_decode_command_reads_the_bus(machine):

@@ -5,7 +5,8 @@ TPDO1) and its ``id_offset`` moves them onto the bus (0x181 for node 1).
 cantools, SavvyCAN or any DBC tool reads a bus by the ids on it, so this
 writes one message per drive and frame at the COB-ID the daemon reads it
 at, named after the drive (``TPDO1_x_axis``), with the daemon's alarm frame
-at 0x080 + its node id and SYNC where a drive uses it.
+at 0x080 + its node id, its heartbeat at 0x700 + its node id, and SYNC where
+a drive uses it.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import sys
 from cantools.database import Database
 from cantools.database.can import Message, Node
 
-from ..codec import SHIPPED_DBC, SYNC_ID, DEFAULT_NODE_ID, alarm_can_id, load_dbc
+from ..codec import SHIPPED_DBC, SYNC_ID, DEFAULT_NODE_ID, alarm_can_id, heartbeat_can_id, load_dbc
 from ..core.profile import DriveProfile
 from ..errors import ProfileError
 from ..exitcodes import EXIT_OK
@@ -35,7 +36,8 @@ def add_subparser(subparsers) -> None:
         subparsers, "dbc", _do_dbc, "write the DBC of this machine's bus (every drive's real COB-IDs)",
         "Write one DBC for the drives of these profiles as they are on the bus: each drive's "
         "frames at their COB-IDs (DBC id + id_offset), the daemon's alarm frame at 0x080 + its node id, "
-        "and SYNC where a drive uses it, so that cantools decode or any DBC tool reads the whole bus.")
+        "its heartbeat at 0x700 + its node id, and SYNC where a drive uses it, so that cantools decode or any "
+        "DBC tool reads the whole bus.")
     parser.add_argument("profiles", nargs="+", metavar="PROFILE", help="profile file or folder")
     parser.add_argument("-o", "--output", metavar="FILE", help="write it here (default: standard output)")
     parser.add_argument("--node-id", type=node_id, default=DEFAULT_NODE_ID, metavar="N",
@@ -71,6 +73,11 @@ def machine_database(profiles: list[DriveProfile], daemon_node_id: int) -> Datab
     can_id = alarm_can_id(daemon_node_id)
     messages.append(_moved(alarm, can_id, alarm.name, DAEMON_NODE, None,
                            f"dcdiag alarms, EMCY framing at COB-ID {can_id:#x} (0x080 + node {daemon_node_id})"))
+    heartbeat = shipped.get_message_by_name("DcdiagHeartbeat")
+    can_id = heartbeat_can_id(daemon_node_id)
+    messages.append(_moved(heartbeat, can_id, heartbeat.name, DAEMON_NODE, None,
+                           f"dcdiag heartbeat (CiA 301) at COB-ID {can_id:#x} (0x700 + node {daemon_node_id}): "
+                           "boot-up at start, then its NMT state every --heartbeat-ms"))
     return Database(messages=sorted(messages, key=lambda m: m.frame_id), nodes=nodes)
 
 

@@ -40,6 +40,7 @@ from ..engine import Callbacks, HistoryWriter
 from . import positive_float, positive_int, seconds
 from ..freeze.recorder import DEFAULT_AFTER, DEFAULT_BEFORE, FreezeRecorder
 from ..freeze.store import DEFAULT_MAX_FILES, DEFAULT_MAX_MB, FREEZE_DIRECTORY, FreezeStore
+from ..heartbeat import DEFAULT_HEARTBEAT_MS, MAX_HEARTBEAT_MS
 from ..history import CLEAR, FaultHistory, HistoryRecord, state_directory, utc_timestamp
 from ..liveview import LiveView
 from ..notify import Notifier, WatchdogPacer
@@ -77,6 +78,17 @@ def node_id(text: str) -> int:
     return value
 
 
+def heartbeat_ms(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= MAX_HEARTBEAT_MS:
+        raise argparse.ArgumentTypeError(f"a heartbeat period is 0 (none) to {MAX_HEARTBEAT_MS} ms (CiA 301 "
+                                         f"0x1017), got {text}")
+    return value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     bus = add_bus_arguments(parser)
     bus.add_argument("--listen-only", action="store_true", help="judge and report, but send no frame at all")
@@ -89,6 +101,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"alarm frames per second at most, all drives together (default {DEFAULT_MAX_RATE})")
     daemon.add_argument("--alarm-repeat", type=float, default=DEFAULT_REPEAT_INTERVAL, metavar="S",
                         help=f"repeat an active fault's alarm every S seconds (default {DEFAULT_REPEAT_INTERVAL:g})")
+    daemon.add_argument("--heartbeat-ms", type=heartbeat_ms, default=DEFAULT_HEARTBEAT_MS, metavar="MS",
+                        help="send a CiA 301 heartbeat (operational) at 0x700 + N every MS ms, after a boot-up "
+                        f"message at start; 0: none; none with --listen-only (default {DEFAULT_HEARTBEAT_MS})")
     daemon.add_argument("--state-dir", metavar="DIR",
                         help="where the fault history is kept (default: $STATE_DIRECTORY, else /var/lib/dcdiag-daemon)")
     freeze = parser.add_argument_group("freeze frames (the frames around every raise, under the state directory's "
@@ -269,7 +284,8 @@ def run_daemon(args: argparse.Namespace) -> int:
         on_reloaded=notifier.ready,
     )
     options = DaemonOptions(node_id=args.node_id, listen_only=args.listen_only,
-                            max_alarm_rate=args.max_alarm_rate, alarm_repeat=args.alarm_repeat)
+                            max_alarm_rate=args.max_alarm_rate, alarm_repeat=args.alarm_repeat,
+                            heartbeat_ms=args.heartbeat_ms)
     link_up = (lambda: link_is_up(settings.channel)) if settings.interface == "socketcan" else (lambda: None)
     daemon = Daemon(lambda ids: open_bus(settings, ids), pipeline, settings.describe(), settings.bitrate,
                     options, hooks, clock=clock, link_up=link_up, observers=observers, freeze=freeze)
