@@ -27,6 +27,7 @@ from .bus import error_frame_kinds
 from .core.decision import FaultKind, Transition
 from .core.diagnosis import FaultEvent
 from .drivestate import DriveView, view_of
+from .freeze.capture import BUS
 from .freeze.recorder import FreezeRecorder
 from .history import CLEAR, RAISE, FaultHistory, HistoryRecord, utc_timestamp
 from .pipeline import Drive, Pipeline
@@ -47,6 +48,10 @@ class Observer:
     def on_fault(self, drive: DriveView, event: FaultEvent, now: float) -> None:
         """A drive's fault raised or cleared (the history records it); ``drive`` as it is after it."""
 
+    def on_bus_fault(self, bus: str, event: FaultEvent, freeze: str | None, message: str, now: float) -> None:
+        """The bus's own fault (bus-off, DriveId 0) raised or cleared; ``freeze`` the raise's file, ``message``
+        its line."""
+
 
 class HistoryWriter(Observer):
     """Appends every raise and clear to the fault history; ``now`` is wall-clock time."""
@@ -62,6 +67,13 @@ class HistoryWriter(Observer):
             metric=event.value, message=describe_event(drive.profile, event)[1],
             cause=(event.cause or None) if event.transition is Transition.RAISE else None,
             freeze=drive.freeze_file if event.transition is Transition.RAISE else None))
+
+    def on_bus_fault(self, bus: str, event: FaultEvent, freeze: str | None, message: str, now: float) -> None:
+        """The bus is recorded as a drive named after its interface, node id 0 (the alarm's DriveId)."""
+        self.history.append(HistoryRecord(
+            timestamp=utc_timestamp(datetime.fromtimestamp(now, timezone.utc)), drive=bus, node_id=BUS_DRIVE_ID,
+            fault=event.kind.label, action=RAISE if event.transition is Transition.RAISE else CLEAR,
+            metric=None, message=message, freeze=freeze))
 
 
 class Engine:
@@ -79,7 +91,7 @@ class Engine:
         # the cause each active fault's raise named, by drive (name, node id): a reload keeps a drive's
         self.causes: dict[tuple[str, int], dict[FaultKind, str]] = {}
         if freeze is not None:
-            pipeline.capture = freeze.capture  # the pipeline keeps the frames, in the lookup it makes anyway
+            freeze.watch(pipeline)  # the pipeline keeps the frames, in the lookup it makes anyway
         self.alarms = alarms
         self.observers = list(observers)
         self.status = StatusTracker(len(pipeline.drives), bus, bitrate, now)
@@ -95,10 +107,10 @@ class Engine:
         """One received frame; ``timestamp`` is its own (the steps are timed by it), ``now`` the engine's time."""
         try:
             if is_error:
-                self._error_frame(can_id, now)
+                self._error_frame(timestamp, can_id, data, now)
             else:
                 if self.bus_off:
-                    self._bus_fault(Transition.CLEAR, "frames flow again", now)
+                    self._bus_fault(Transition.CLEAR, "frames flow again", timestamp, now)
                 events = self.pipeline.on_frame(can_id, data, timestamp, is_extended, is_remote)
                 if events:
                     self._emit(events, now)
@@ -155,7 +167,7 @@ class Engine:
         self.freeze_files = [None] * len(pipeline.drives)
         if self.freeze is not None:
             self.freeze.replace([d.profile for d in pipeline.drives], pipeline.decoder)
-            pipeline.capture = self.freeze.capture
+            self.freeze.watch(pipeline)
 
     def restore(self, records: Iterable[HistoryRecord], now: float) -> list[HistoryRecord]:
         """Carry over the faults a history held active (a restart, even after kill -9).
@@ -227,23 +239,40 @@ class Engine:
 
     # -- inside --------------------------------------------------------------
 
-    def _error_frame(self, can_id: int, now: float) -> None:
+    def _error_frame(self, timestamp: float, can_id: int, data: bytes, now: float) -> None:
         self.pipeline.on_error_frame()
+        if self.freeze is not None:
+            self.freeze.capture.keep_error(can_id, data, timestamp)  # error frames are frames: the bus's file has them
         kinds = error_frame_kinds(can_id)
         counts = self.status.error_frames
         for kind in kinds:
             counts[kind] = counts.get(kind, 0) + 1
         if "bus_off" in kinds and not self.bus_off:
-            self._bus_fault(Transition.RAISE, "bus-off: the controller has left the bus", now)
+            self._bus_fault(Transition.RAISE, "bus-off: the controller has left the bus", timestamp, now)
         elif "restarted" in kinds and self.bus_off:
-            self._bus_fault(Transition.CLEAR, "the controller restarted after bus-off", now)
+            self._bus_fault(Transition.CLEAR, "the controller restarted after bus-off", timestamp, now)
 
-    def _bus_fault(self, transition: Transition, why: str, now: float) -> None:
-        """Fault 5 of the bus itself, with DriveId 0: raised on bus-off, cleared when it is back."""
+    def _bus_fault(self, transition: Transition, why: str, timestamp: float, now: float) -> None:
+        """Fault 5 of the bus itself, with DriveId 0: raised on bus-off, cleared when it is back; recorded in
+        the history, a raise with a freeze file of every frame around it.  The event is timed by the
+        frame that told (``timestamp``), as a drive's by its step."""
         self.bus_off = transition is Transition.RAISE
-        self.alarms.submit(BUS_DRIVE_ID, FaultEvent(now, FaultKind.BUS, transition, math.nan), now)
+        event = FaultEvent(timestamp, FaultKind.BUS, transition, math.nan)
+        freeze = None
+        if self.freeze is not None and self.bus_off:
+            freeze = self._open_freeze(BUS, self.status.bus, event, now)
+            if freeze is not None:
+                self.status.freeze_files.append(freeze)
         priority, verb = (3, "RAISE") if self.bus_off else (5, "CLEAR")
-        self.line(now, priority, f"{verb} bus {self.status.bus} {FaultKind.BUS.label}: {why}")
+        text = f"{verb} bus {self.status.bus} {FaultKind.BUS.label}: {why}"
+        self.line(now, priority, text)
+        wall = self.wall(now)
+        for observer in self.observers:  # the history first, then the bus, as for a drive's fault
+            try:
+                observer.on_bus_fault(self.status.bus, event, freeze, text, wall)
+            except Exception as err:  # noqa: BLE001 - a full disk must not silence the alarm
+                self.caught("reporting a fault", err, f"bus {event}", now)
+        self.alarms.submit(BUS_DRIVE_ID, event, now)
 
     def _emit(self, events: list[tuple[Drive, FaultEvent]], now: float) -> None:
         drives = self.pipeline.drives
@@ -253,7 +282,7 @@ class Engine:
             try:
                 index = drives.index(drive)
                 if self.freeze is not None and event.transition is Transition.RAISE:
-                    self.freeze_files[index] = self._open_freeze(index, drive, event, now)
+                    self.freeze_files[index] = self._open_freeze(index, drive.profile.name, event, now)
                 self._note_cause(drive, event)
                 view = self._view(drive, index)
                 wall = self.wall(now)
@@ -272,12 +301,13 @@ class Engine:
                 self.caught("sending an alarm", err, f"{drive.profile.name} {event}", now)
 
 
-    def _open_freeze(self, index: int, drive: Drive, event: FaultEvent, now: float) -> str | None:
-        """The freeze-frame file of a raise (the disk refusing is the store's to say); None without one."""
+    def _open_freeze(self, index: int, name: str, event: FaultEvent, now: float) -> str | None:
+        """The freeze-frame file of a raise of drive ``index`` (``BUS``: the bus) called ``name`` (the disk
+        refusing is the writer's to say); None without one."""
         try:
-            return self.freeze.on_raise(index, drive.profile.name, event)
+            return self.freeze.on_raise(index, name, event)
         except Exception as err:  # noqa: BLE001 - evidence is kept where it can be, judging goes on
-            self.caught("keeping freeze frames", err, f"{drive.profile.name} {event}", now)
+            self.caught("keeping freeze frames", err, f"{name} {event}", now)
             return None
 
     def _complete_freeze(self, heard_until: float, now: float) -> None:
@@ -296,9 +326,11 @@ class Callbacks(Observer):
     """An observer of plain functions, for a caller that needs one or two."""
 
     def __init__(self, on_line: Callable[[EventLine], None] | None = None,
-                 on_fault: Callable[[DriveView, FaultEvent, float], None] | None = None):
+                 on_fault: Callable[[DriveView, FaultEvent, float], None] | None = None,
+                 on_bus_fault: Callable[[str, FaultEvent, str | None, str, float], None] | None = None):
         self._on_line = on_line
         self._on_fault = on_fault
+        self._on_bus_fault = on_bus_fault
 
     def on_line(self, line: EventLine) -> None:
         if self._on_line is not None:
@@ -307,3 +339,7 @@ class Callbacks(Observer):
     def on_fault(self, drive: DriveView, event: FaultEvent, now: float) -> None:
         if self._on_fault is not None:
             self._on_fault(drive, event, now)
+
+    def on_bus_fault(self, bus: str, event: FaultEvent, freeze: str | None, message: str, now: float) -> None:
+        if self._on_bus_fault is not None:
+            self._on_bus_fault(bus, event, freeze, message, now)

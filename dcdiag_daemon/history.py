@@ -24,7 +24,8 @@ here)::
      "cause":null,"freeze":null}
 
 ``fault`` is a ``FaultKind`` label (``unidentifiable``, ``measuring_system``,
-``limit_exceeded``, ``no_data``, ``bus``); ``metric`` is the value of the step
+``limit_exceeded``, ``no_data``, ``bus``, ...; the bus's own fault, bus-off,
+is recorded under the interface's name, ``can0``, and node id 0); ``metric`` is the value of the step
 that decided the event (for ``unidentifiable`` its eq. 19 value; null where
 that is -inf, a stalled drive); ``message`` is the line the journal shows;
 ``cause`` and ``freeze`` may be missing (lines written before they were).
@@ -203,7 +204,7 @@ class FaultHistory:
             self._rotate()
             fd = self._open()
         try:
-            _write_all(fd, line)
+            write_all(fd, line)
             os.fsync(fd)
         except OSError:
             # Part of the line may be on disk: reopen next time, which ends
@@ -235,11 +236,11 @@ class FaultHistory:
             if size > 0 and _last_byte(self.path) != b"\n":
                 # A torn line from a crash: end it here, so it stays one bad
                 # line (skipped on reading) and the next record starts clean.
-                _write_all(fd, b"\n")
+                write_all(fd, b"\n")
                 os.fsync(fd)
                 size += 1
             if created:
-                _fsync_directory(self.directory)
+                fsync_directory(self.directory)
         except BaseException:
             os.close(fd)
             raise
@@ -258,7 +259,7 @@ class FaultHistory:
             for newer, older in zip(reversed(files[:-1]), reversed(files[1:])):
                 if newer.exists():
                     os.replace(newer, older)
-        _fsync_directory(self.directory)
+        fsync_directory(self.directory)
 
     # -- reading -------------------------------------------------------------
 
@@ -334,7 +335,7 @@ class FaultHistory:
         return events
 
 
-def _write_all(fd: int, data: bytes) -> None:
+def write_all(fd: int, data: bytes) -> None:
     view = memoryview(data)
     while view:
         written = os.write(fd, view)
@@ -347,7 +348,7 @@ def _last_byte(path: Path) -> bytes:
         return f.read(1)
 
 
-def _fsync_directory(directory: Path) -> None:
+def fsync_directory(directory: Path) -> None:
     # Makes a created or renamed directory entry durable, not only the data.
     fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
     try:

@@ -91,15 +91,15 @@ class Pipeline:
                      DriveDiagnosis(profile, start_time, startup_grace=startup_grace,
                                     resolution=Resolution(*(resolution.get(role, 0.0) for role in RESOLVED))))
 
-    def _deliveries(self, route: Route) -> list[tuple[Drive, Part]]:
-        """(drive, its part of the frame) per drive of ``route``."""
+    def _deliveries(self, route: Route) -> list[tuple[Drive, Part, int]]:
+        """(drive, its part of the frame, its index) per drive of ``route``."""
         indices: dict[int, list[int]] = {}
         for index, target in enumerate(route.targets):
             indices.setdefault(target.drive, []).append(index)
         out = []
         for d, mine in indices.items():
             drive = self.drives[d]
-            out.append((drive, drive.assembler.part([route.targets[i].role for i in mine], mine)))
+            out.append((drive, drive.assembler.part([route.targets[i].role for i in mine], mine), d))
         return out
 
     def on_frame(self, can_id: int, data: Payload, timestamp: float, is_extended: bool = False,
@@ -133,13 +133,15 @@ class Pipeline:
                 self.drives[index].malformed[err.kind] += 1
             return []
         events = []
-        for drive, part in deliveries:
+        for drive, part, index in deliveries:
             sample = drive.assembler.on_part(part, values, timestamp)
             if sample is not None:
                 if drive.samples is not None:
                     drive.samples.append(sample)
                 for event in drive.diagnosis.observe(sample):
                     events.append((drive, event))
+                if capture is not None:  # after the step is judged: a checkpoint of the drive's state is due now and then
+                    capture.stepped(index, drive, sample.time)
         return events
 
     def on_error_frame(self) -> None:

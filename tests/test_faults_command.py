@@ -39,7 +39,7 @@ def test_table_lists_each_raise_with_its_clear_cause_and_freeze_file(tmp_path):
     assert rows[1] == ["2026-12-15T03:12:00.000Z", "y-axis", "unidentifiable", "-", "-", "2026-12-15T03:12:03.500Z",
                        "freeze/20261215T031200.000Z_y-axis_unidentifiable.log"]
     assert rows[2] == ["2026-12-15T04:00:00.250Z", "x-axis", "measuring_system", "7.25", "speed", "sensor", "gain",
-                       "active", "freeze/20261215T040000.250Z_x-axis_measuring_system.log", "(removed)"]
+                       "active", "freeze/20261215T040000.250Z_x-axis_measuring_system.log", "(not", "on", "disk)"]
     assert rows[3] == ["2026-12-15T05:00:00.000Z", "z-axis", "no_data", "0.06", "-", "active", "-"]
     assert len(rows) == 4
 

@@ -8,6 +8,7 @@ import errno
 import math
 import os
 import subprocess
+import threading
 from pathlib import Path
 
 import can
@@ -136,6 +137,7 @@ def test_the_file_is_a_part_file_until_its_window_ends(tmp_path):
     recorder = FreezeRecorder(store, PROFILES, FrameDecoder(PROFILES))
     frames = bus_frames(3.5)
     record(recorder, frames, [T0 + 3.0])
+    recorder.writer.wait()  # the writer thread has begun it
     [part] = tmp_path.iterdir()
     assert part.name.endswith(".log" + PART_SUFFIX)
     recorder.close()  # a clean stop completes it with what it has
@@ -173,6 +175,7 @@ def test_a_restart_removes_part_files_and_counts_the_complete_ones(tmp_path):
     assert store.files == ["20261215T000000.000Z_x-axis_no_data.log"]
     recorder = FreezeRecorder(store, PROFILES, FrameDecoder(PROFILES), before=0.1, after=0.1)
     [name] = record(recorder, bus_frames(1.5), [T0 + 1.0])
+    recorder.close()
     assert [p.name for p in tmp_path.iterdir()] == [name.split("/")[1]]  # the old one made room
 
 
@@ -200,7 +203,8 @@ def test_a_full_disk_is_said_once_and_leaves_no_file(tmp_path, monkeypatch):
     store = FreezeStore(tmp_path, warn=said.append)
     store.start()
     Refusing(monkeypatch, errno.ENOSPC)
-    assert storm(store) == [None] * 5
+    names = storm(store)  # named at each raise (the history records them), refused on the writer's thread
+    assert len(names) == 5 and all(names)
     assert len(said) == 1 and "No space left on device (ENOSPC)" in said[0] and str(tmp_path) in said[0]
     assert list(tmp_path.iterdir()) == [] and store.dropped == 5
 
@@ -242,7 +246,8 @@ def test_a_read_only_directory_is_said_once(tmp_path):
     try:
         store = FreezeStore(path, warn=said.append)
         store.start()
-        assert storm(store) == [None] * 5
+        storm(store)
+        assert list(path.iterdir()) == [] and store.dropped == 5
         assert len(said) == 1 and ("EROFS" in said[0] or "EACCES" in said[0])
     finally:
         if os.geteuid() == 0:
@@ -294,6 +299,7 @@ def test_kill_9_while_writing_leaves_earlier_files_complete_and_the_history_pars
                     history.append(HistoryRecord("2026-12-13T13:53:2%d.000Z" % (3 - len(raises)), "x-axis", 1,
                                                  "unidentifiable", "raise", None, "RAISE", freeze=name))
                     if not raises:
+                        recorder.writer.wait()  # its .part is on disk
                         print("writing", flush=True)
                         time.sleep(60)  # killed here, its window open, its file a .part
                 recorder.poll(t)
@@ -317,3 +323,53 @@ def test_kill_9_while_writing_leaves_earlier_files_complete_and_the_history_pars
     store = FreezeStore(state / "freeze")
     assert store.start() == 1  # the next start removes the incomplete one
     assert sorted((state / "freeze").iterdir()) == files[:2]
+
+
+class StuckDisk:
+    """os.write of the freeze store waiting until ``release`` is set: a disk that stalls, injected."""
+
+    def __init__(self, monkeypatch):
+        import dcdiag_daemon.freeze.store as store_module
+
+        self.release = threading.Event()
+        self.writes = 0
+        real = store_module.os.write
+
+        def write(fd, data):
+            self.writes += 1
+            assert self.release.wait(timeout=60), "the test never released the disk"
+            return real(fd, data)
+
+        monkeypatch.setattr(store_module.os, "write", write)
+
+
+def test_a_stuck_disk_delays_no_raise_and_a_clean_stop_completes_every_file(tmp_path, monkeypatch):
+    disk = StuckDisk(monkeypatch)
+    store = FreezeStore(tmp_path)
+    store.start()
+    recorder = FreezeRecorder(store, PROFILES, FrameDecoder(PROFILES), before=0.2, after=0.2)
+    frames = bus_frames(5.5)
+    # the whole log and its five raises go through while the writer thread waits on the disk
+    names = record(recorder, frames, [T0 + s for s in (1, 2, 3, 4, 5)])
+    assert len(names) == 5 and all(names) and not list(tmp_path.glob("*.log"))
+    assert disk.writes >= 1 and not disk.release.is_set()
+    disk.release.set()
+    recorder.close()  # a clean stop: everything handed over is written, fsynced and named
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(n.split("/")[1] for n in names)
+    for name, raised in zip(names, (1, 2, 3, 4, 5)):
+        sent = [f for f in mine(frames, 1) if T0 + raised - 0.2 <= f[0] <= T0 + raised + 0.2]
+        same(read_back(tmp_path / name.split("/")[1]), sent)
+
+
+def test_a_disk_too_far_behind_keeps_no_file_for_the_next_raises_and_says_so_once(tmp_path, monkeypatch):
+    disk = StuckDisk(monkeypatch)
+    said = []
+    store = FreezeStore(tmp_path, warn=said.append)
+    store.start()
+    recorder = FreezeRecorder(store, PROFILES, FrameDecoder(PROFILES), before=0.2, after=0.2, max_pending=2)
+    names = record(recorder, bus_frames(5.5), [T0 + s for s in (1, 2, 3, 4, 5)])
+    assert all(names[:2]) and names[2:] == [None, None, None] and recorder.writer.skipped == 3
+    assert len(said) == 1 and "2 files behind" in said[0] and "judging goes on" in said[0]
+    disk.release.set()
+    recorder.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(n.split("/")[1] for n in names[:2])

@@ -2,11 +2,13 @@
 the same profile raises the same fault at the same moment.
 
 The frames are those of tests/test_engine.py, which raise every fault kind (eq. 19, the measuring
-system, a limit, no data, and the bus, which is no drive's: no file, and no history record).  Once through
+system, a limit, no data, the residual, resistance and flux, and the bus: bus-off, whose file holds every
+frame around it, error frames too).  Once through
 ``replay`` of their candump log, once through a live daemon on python-can's virtual bus with its
 history; the freeze files are read back by ``replay`` and by python-can's candump reader.
 """
 
+import dataclasses
 import io
 import json
 import subprocess
@@ -14,13 +16,16 @@ import sys
 import time
 
 import can
+import pytest
 from rich.console import Console
 
+from dcdiag_daemon.candump import read_candump
 from dcdiag_daemon.commands.replay import Replay, replay_file
 from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.engine import PERIODIC, Callbacks, HistoryWriter
+from dcdiag_daemon.freeze.capture import CHECKPOINT_EVERY
 from dcdiag_daemon.freeze.recorder import FreezeRecorder
-from dcdiag_daemon.freeze.store import FreezeStore
+from dcdiag_daemon.freeze.store import FreezeStore, state_header_name
 from dcdiag_daemon.history import FaultHistory
 from dcdiag_daemon.liveview import render
 from dcdiag_daemon.profiles import load_profiles
@@ -42,14 +47,24 @@ T0 = 1_797_170_000.0
 BEFORE, AFTER = 2.0, 1.0
 
 
-def raises_of(observed):
-    return [(event.kind, event.time) for drive, event, now in observed if event.transition is Transition.RAISE]
+def header_of(path):
+    return path.with_name(state_header_name(path.name))
+
+
+def raises_of(events):
+    return [(event.kind, event.time) for event in events if event.transition is Transition.RAISE]
+
+
+def watching(seen):
+    """An observer appending every fault event, the drives' and the bus's, to ``seen``."""
+    return Callbacks(on_fault=lambda drive, event, now: seen.append(event),
+                     on_bus_fault=lambda bus, event, freeze, message, now: seen.append(event))
 
 
 def replayed(path, freeze_dir=None):
     """(kind, time) of each raise replaying ``path`` (as the daemon's pipeline times them), and the report."""
     seen = []
-    replay = Replay(PROFILES, 0x7E, observers=[Callbacks(on_fault=lambda *a: seen.append(a))])
+    replay = Replay(PROFILES, 0x7E, observers=[watching(seen)])
     if freeze_dir is not None:
         replay.freeze_frames(str(freeze_dir), BEFORE, AFTER)
     replay_file(replay, str(path))
@@ -69,18 +84,24 @@ def assert_each_file_raises_its_fault(files):
     for path, kind, raised in files:
         again, _ = replayed(path)
         assert any(k is kind and same_moment(kind, t, raised) for k, t in again), (path, kind, raised, again)
-        frames = list(can.CanutilsLogReader(str(path)))
-        assert frames[0].timestamp >= raised - BEFORE - 1e-6 and frames[-1].timestamp <= raised + AFTER + 1e-6
-        assert {m.arbitration_id for m in frames} <= {0x080, 0x181, 0x281}  # the x-axis's COB-IDs and SYNC
+        frames = list(can.CanutilsLogReader(str(path)))  # python-can reads it (an error frame's classes it drops)
+        # the frames begin after the newest checkpoint of the drive's state at least BEFORE before the raise
+        assert raised - BEFORE - CHECKPOINT_EVERY - 1e-6 <= frames[0].timestamp
+        assert frames[-1].timestamp <= raised + AFTER + 1e-6
+        # the x-axis's COB-IDs and SYNC; the bus's file has its error frames too (read as candump -L wrote them)
+        frames = list(read_candump(str(path)))
+        assert {can_id for _, can_id, _, _, _, error in frames if not error} <= {0x080, 0x181, 0x281}
+        assert any(error for *_, error in frames) == (kind is FaultKind.BUS)
 
 
 def test_replay_keeps_a_file_per_raise_that_replays_to_the_same_fault(tmp_path):
     log = tmp_path / "every-fault.log"
     log.write_text("".join(candump_line(m) for m in timed(every_fault_log(PROFILES[0]), T0)), encoding="ascii")
     raises, report = replayed(log, tmp_path / "freeze")
-    assert {k for k, _ in raises} == DRIVE_KINDS  # the bus fault (bus-off) is no drive's: no file, no record
-    faults = report["drives"][0]["faults"]
-    assert {FaultKind[f["kind"].upper()] for f in faults} == DRIVE_KINDS
+    assert {k for k, _ in raises} == DRIVE_KINDS | {FaultKind.BUS}
+    assert {FaultKind[f["kind"].upper()] for f in report["drives"][0]["faults"]} == DRIVE_KINDS
+    assert [f["kind"] for f in report["bus_faults"]] == ["bus"] and report["bus_faults"][0]["cleared"] is not None
+    faults = report["drives"][0]["faults"] + report["bus_faults"]
     files = []
     for fault in faults:
         path = tmp_path / "freeze" / fault["freeze"].rsplit("/", 1)[1]
@@ -88,8 +109,18 @@ def test_replay_keeps_a_file_per_raise_that_replays_to_the_same_fault(tmp_path):
         kind = FaultKind[fault["kind"].upper()]
         [raised] = [t for k, t in raises if k is kind and abs(t - fault["raised"]) < 2e-3]
         files.append((path, kind, raised))
-    assert len({p for p, _, _ in files}) == len(files) == len(list((tmp_path / "freeze").iterdir()))
-    assert_each_file_raises_its_fault([f for f in files if f[1] not in CHANGE_KINDS])
+    assert len({p for p, _, _ in files}) == len(files) == len(list((tmp_path / "freeze").glob("*.log")))
+    # each with its state header (the bus's has none: no detector state makes a bus-off), and nothing else
+    drives = [p for p, kind, _ in files if kind is not FaultKind.BUS]
+    assert sorted((tmp_path / "freeze").iterdir()) == sorted([p for p, _, _ in files] + [header_of(p) for p in drives])
+    assert_each_file_raises_its_fault(files)
+    # with another profile of the drive (another gamma, say) the state is not loaded, and the report says why
+    path = next(p for p, kind, _ in files if kind is FaultKind.RESISTANCE)
+    replay = Replay([dataclasses.replace(PROFILES[0], gamma=PROFILES[0].gamma * 2)], 0x7E)
+    replay_file(replay, str(path))
+    assert replay.report()["state"] == {"file": str(header_of(path)), "drive": "x-axis", "applied": False,
+                                        "after_step": pytest.approx(json.loads(header_of(path).read_text())["after_step"]),
+                                        "why": "written with another profile of x-axis: the frames are judged alone"}
 
 
 def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name(tmp_path):
@@ -97,7 +128,7 @@ def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name
     store = FreezeStore(tmp_path / "freeze", channel="vcan0")
     store.start()
     history = FaultHistory(tmp_path)
-    observers = [Callbacks(on_fault=lambda *a: seen.append(a)), HistoryWriter(history)]
+    observers = [watching(seen), HistoryWriter(history)]
 
     def recorder(pipeline):
         return FreezeRecorder(store, PROFILES, pipeline.decoder, BEFORE, AFTER)
@@ -109,8 +140,12 @@ def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name
         snapshot = live.daemon.engine.snapshot(time.time())
     history.close()
     raises = raises_of(seen)
-    assert {k for k, _ in raises} == DRIVE_KINDS  # the bus fault (bus-off) is no drive's: no file, no record
-    records = [r for r in FaultHistory(tmp_path).recent(100) if r.action == "raise"]
+    assert {k for k, _ in raises} == DRIVE_KINDS | {FaultKind.BUS}
+    everything = FaultHistory(tmp_path).recent(100)
+    # the bus is recorded as a drive named after its interface, node 0 (the alarm's DriveId), raised and cleared
+    assert [(r.drive, r.node_id, r.action) for r in everything if r.fault == "bus"] == \
+        [(live.daemon.engine.status.bus, 0, "raise"), (live.daemon.engine.status.bus, 0, "clear")]
+    records = [r for r in everything if r.action == "raise"]
     # the history has the raises the observers saw, in their order (a loaded machine may add a no data)
     assert [r.fault for r in records] == [k.label for k, _ in raises]
     assert all(r.freeze is not None for r in records)
@@ -129,7 +164,8 @@ def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name
     # loaded machine starves, and a daemon that hears nothing for a while says "no data" on its own
     # clock, as it should, at moments no log holds.  (The daemon's times are its steady clock's, onto
     # which it moves the frames' stamps: the freeze files hold the frames so timed.)
-    detectors = (FaultKind.UNIDENTIFIABLE, FaultKind.MEASURING_SYSTEM, FaultKind.LIMIT_EXCEEDED)
+    detectors = (FaultKind.UNIDENTIFIABLE, FaultKind.MEASURING_SYSTEM, FaultKind.LIMIT_EXCEEDED, FaultKind.RESIDUAL,
+                 FaultKind.RESISTANCE, FaultKind.FLUX, FaultKind.BUS)
     expected = [next(f for f in files if f[1] is kind) for kind in detectors]
     assert_each_file_raises_its_fault(expected)
     out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "faults", "--state-dir", str(tmp_path), "--json"],
@@ -157,11 +193,13 @@ def test_kill_9_of_the_daemon_while_a_freeze_frame_is_written(tmp_path):
     finally:
         daemon.kill()
         daemon.stderr.close()
-    # the jam raises eq. 19 and the residual at one step: a file each, each opened before its record
+    # the jam raises eq. 19 and the residual at one step: a file each, begun by the writer thread as its
+    # record is appended; killed within their windows, each is a .part, or not begun yet: nothing
     parts = list((tmp_path / "freeze").glob("*.part"))
     records = FaultHistory(tmp_path).recent(10)
     assert parts and records and all(r.action == "raise" for r in records)
-    assert {r.freeze for r in records} <= {f"freeze/{p.name[:-len('.part')]}" for p in parts}
+    assert not list((tmp_path / "freeze").glob("*.log"))
+    assert {f"freeze/{p.name[:-len('.part')]}" for p in parts} <= {r.freeze for r in records}
     again = subprocess.run(command + ["--duration", "1"], capture_output=True, text=True, timeout=60)
     assert f"FREEZE removed {len(parts)} incomplete freeze-frame file(s) a crash left in" in again.stderr
     assert not list((tmp_path / "freeze").glob("*.part"))

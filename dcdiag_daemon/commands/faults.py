@@ -51,12 +51,12 @@ def fault_list(records: list[HistoryRecord], directory: Path) -> list[dict]:
 
 
 def table(faults: list[dict]) -> list[str]:
-    """Aligned columns; a freeze file no longer on disk (removed by the bounds) is marked so."""
+    """Aligned columns; a freeze file not on disk (removed by the bounds, or refused by a full disk) is marked so."""
     rows = [COLUMNS]
     for f in faults:
         freeze = f["freeze"] or "-"
         if f["freeze"] and not f["freeze_kept"]:
-            freeze += " (removed)"
+            freeze += " (not on disk)"
         rows.append((f["time"], f["drive"], f["fault"], "-" if f["metric"] is None else f"{f['metric']:.4g}",
                      f["cause"] or "-", f["cleared"] or "active", freeze))
     widths = [max(len(row[i]) for row in rows) for i in range(len(COLUMNS) - 1)]

@@ -3,6 +3,12 @@
 The log's timestamps are the clock: steps, silence, alarm repeats and the
 alarm rate bound all run in log time, so a replay says what the daemon
 would have said, and when: the same engine (engine.py) makes both.
+
+A freeze file's state header (``….state.json`` beside the ``.log``,
+freeze/state.py) is loaded into its drive before the first frame: the drive
+then judges from the state the daemon had where the file's frames begin,
+and raises what the daemon raised when it did, whatever its detectors
+remember from before the file.
 """
 
 from __future__ import annotations
@@ -34,8 +40,9 @@ from ..logfiles import READ_SUFFIXES, WRITE_SUFFIXES, DamagedLog, check_log_path
 from ..pipeline import Pipeline
 from ..profiles import load_profiles
 from ..status import describe_event
-from ..freeze.recorder import DEFAULT_AFTER, DEFAULT_BEFORE, FreezeRecorder
-from ..freeze.store import FreezeStore
+from ..freeze.recorder import DEFAULT_AFTER, DEFAULT_BEFORE, STATE_FORMAT, FreezeRecorder
+from ..freeze.state import StateMismatch, profile_fingerprint, restore
+from ..freeze.store import FreezeStore, state_header_name
 from ..trace import StepTrace
 from ..traceplot import plot_trace
 
@@ -67,19 +74,24 @@ def add_subparser(subparsers) -> None:
 
 
 class FaultLog(Observer):
-    """Each drive's faults, raised and cleared, in log time: the report's fault list."""
+    """Each drive's faults, raised and cleared, in log time: the report's fault lists; the bus's apart."""
 
     def __init__(self, drives: int):
         self.faults: list[list[dict]] = [[] for _ in range(drives)]
+        self.bus_faults: list[dict] = []
         self.first = math.nan
 
     def on_fault(self, drive: DriveView, event: FaultEvent, now: float) -> None:
-        faults = self.faults[drive.index]
+        self._note(self.faults[drive.index], event, now, describe_event(drive.profile, event)[1], drive.freeze_file)
+
+    def on_bus_fault(self, bus: str, event: FaultEvent, freeze: str | None, message: str, now: float) -> None:
+        self._note(self.bus_faults, event, now, message, freeze)
+
+    def _note(self, faults: list[dict], event: FaultEvent, now: float, message: str, freeze: str | None) -> None:
         if event.transition is Transition.RAISE:
             faults.append({"kind": event.kind.label, "raised": now, "raised_offset": now - self.first,
                            "metric": _json_number(event.value), "cleared": None, "cleared_offset": None,
-                           "message": describe_event(drive.profile, event)[1], "cause": event.cause or None,
-                           "freeze": drive.freeze_file})
+                           "message": message, "cause": event.cause or None, "freeze": freeze})
             return
         for fault in reversed(faults):
             if fault["kind"] == event.kind.label and fault["cleared"] is None:
@@ -102,6 +114,8 @@ class Replay:
         self.trace: StepTrace | None = None
         self._trace_to = None  # (stream, keep) of a trace to start with the engine
         self._freeze_to = None  # (directory, before, after) of freeze frames to keep
+        self._state: tuple[str, dict] | None = None  # (path, content) of a state header to start from
+        self.state_note: dict | None = None  # what became of it: the report's "state"
 
     def trace_steps(self, stream, keep: bool = False) -> None:
         """Trace every step (``trace.StepTrace``) into ``stream`` (or none), keeping the series with ``keep``."""
@@ -110,6 +124,34 @@ class Replay:
     def freeze_frames(self, directory: str, before: float = DEFAULT_BEFORE, after: float = DEFAULT_AFTER) -> None:
         """Keep the freeze frames of every raise in ``directory`` (``freeze/``), as the daemon does."""
         self._freeze_to = (directory, before, after)
+
+    def start_from(self, path: str) -> None:
+        """Start the drive a freeze file's state header ``path`` names from the state it holds."""
+        try:
+            with open(path, encoding="ascii") as f:
+                header = json.load(f)
+        except (OSError, ValueError) as err:
+            raise DcdiagError(f"{path}: not a state header a replay can load ({err})") from None
+        if not isinstance(header, dict) or header.get("format") != STATE_FORMAT:
+            raise DcdiagError(f"{path}: key 'format' is not {STATE_FORMAT!r}: not a state header of this version")
+        self._state = (path, header)
+
+    def _apply_state(self, pipeline: Pipeline) -> None:
+        path, header = self._state
+        note = {"file": path, "drive": header.get("drive"), "after_step": header.get("after_step"), "applied": False}
+        self.state_note = note
+        drive = next((d for d in pipeline.drives if (d.profile.name, d.profile.node_id)
+                      == (header.get("drive"), header.get("node_id"))), None)
+        if drive is None:
+            note["why"] = f"no drive {header.get('drive')!r} (node {header.get('node_id')}) in these profiles"
+        elif profile_fingerprint(drive.profile) != header.get("profile"):
+            note["why"] = f"written with another profile of {drive.profile.name}: the frames are judged alone"
+        else:
+            try:
+                restore(drive, header.get("state"))
+                note["applied"] = True
+            except (StateMismatch, TypeError, ValueError, AttributeError) as err:
+                note["why"] = f"it does not fit this version's drive ({err}): the frames are judged alone"
 
     @property
     def faults(self) -> list[list[dict]]:
@@ -159,6 +201,8 @@ class Replay:
     def _start(self, t: float) -> Engine:
         self.first = self.log.first = t
         pipeline = Pipeline(self.profiles, t)
+        if self._state is not None:
+            self._apply_state(pipeline)
         freeze = None
         if self._freeze_to is not None:
             directory, before, after = self._freeze_to
@@ -166,7 +210,7 @@ class Replay:
                                 warn=lambda text: print(f"warning: {text}", file=sys.stderr))
             store.start()
             freeze = FreezeRecorder(store, self.profiles, pipeline.decoder, before, after,
-                                    prefix=os.path.join(directory, ""))
+                                    prefix=os.path.join(directory, ""), block=True)
         self.engine = Engine(pipeline, self.sender, "replay", None, t, self.observers, freeze=freeze)
         self.engine.bus_up(t)
         self.engine.status.bus_state = "replay"
@@ -197,7 +241,27 @@ class Replay:
                 "frames": dict(counts), "error_frames": error_frames,
                 "log_clock": {"outliers": self.clock.outliers, "steps_back": self.clock.steps_back,
                               "leaps_forward": self.clock.leaps_forward},
+                "state": self.state_note, "bus_faults": self.log.bus_faults,
                 "alarms": asdict(self.sender.counts), "drives": drives}
+
+
+def _fault_lines(faults: list[dict]) -> list[str]:
+    lines = []
+    for f in faults:
+        cleared = f"cleared at +{f['cleared_offset']:.3f} s" if f["cleared"] is not None else "still active"
+        cause = f" ({f['cause']})" if f.get("cause") else ""
+        kept = f"; freeze frames {f['freeze']}" if f.get("freeze") else ""
+        lines.append(f"  {f['kind']} raised at +{f['raised_offset']:.3f} s{cause}, {cleared}{kept}")
+    return lines
+
+
+def _state_line(state: dict) -> str:
+    """What became of a freeze file's state header, in a line."""
+    if not state["applied"]:
+        return f"state header {state['file']} not loaded: {state['why']}"
+    where = f"after its step at {state['after_step']:.6f} s" if state["after_step"] is not None else \
+        "before the file's first frame"
+    return f"state header {state['file']}: {state['drive']} judged on from the daemon's state {where}"
 
 
 def _eq19_text(value) -> str:
@@ -274,10 +338,14 @@ def _writer_transmit(writer, clock):
 
 
 def replay_file(replay: Replay, path: str, every: int = 0, progress=None) -> None:
-    """Feed every frame of ``path`` (logfiles.read_frames: any format python-can reads).
+    """Feed every frame of ``path`` (logfiles.read_frames: any format python-can reads), its drive started
+    from its state header where it is a freeze file with one.
 
     A log that breaks (DamagedLog) has what it held before judged first.
     """
+    header = os.path.join(os.path.dirname(path), state_header_name(os.path.basename(path)))
+    if path.endswith(".log") and os.path.isfile(header):
+        replay.start_from(header)
     feed = replay.feed_frame
     try:
         for n, frame in enumerate(read_frames(path), 1):
@@ -301,15 +369,16 @@ def summary_lines(report: dict) -> list[str]:
     """The report as replay prints it: times to the microsecond of candump, eq. 19 to gamma's digits and one more."""
     first, last = report["first_frame"], report["last_frame"]
     lines = [f"{report['frames'].get('received', 0)} frames, {last - first:.6f} s of log from {first:.6f} s"]
+    if report.get("state") is not None:
+        lines.append(_state_line(report["state"]))
+    if report.get("bus_faults"):
+        lines.append("the bus:")
+        lines += _fault_lines(report["bus_faults"])
     for d in report["drives"]:
         skipped = ", ".join(f"{k} {v}" for k, v in sorted(d["steps_not_evaluated"].items())) or "none"
         lines.append(f"{d['name']} (node {d['node_id']}): {d['steps_evaluated']} steps evaluated, "
                      f"not evaluated: {skipped}; min eq. 19 {_eq19_text(d['minimum_eq19'])} (gamma {d['gamma']:g})")
-        for f in d["faults"]:
-            cleared = f"cleared at +{f['cleared_offset']:.3f} s" if f["cleared"] is not None else "still active"
-            cause = f" ({f['cause']})" if f.get("cause") else ""
-            kept = f"; freeze frames {f['freeze']}" if f.get("freeze") else ""
-            lines.append(f"  {f['kind']} raised at +{f['raised_offset']:.3f} s{cause}, {cleared}{kept}")
+        lines += _fault_lines(d["faults"])
         if not d["faults"]:
             lines.append("  no fault")
     return lines

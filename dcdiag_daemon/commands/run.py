@@ -23,7 +23,7 @@ from pathlib import Path
 import can
 from rich.console import Console
 
-from ..alarms import DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL
+from ..alarms import BUS_DRIVE_ID, DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL
 from .. import __version__, compiled
 from ..bus import BusSettings, add_bus_arguments, link_is_up, open_bus, settings_from_args
 from ..codec import DEFAULT_NODE_ID, SHIPPED_DRIVES, SYNC_ID
@@ -382,7 +382,10 @@ def _carry_over(daemon: Daemon, history: FaultHistory) -> None:
     for record in daemon.engine.restore(history.active(), now):
         kind = kinds.get(record.fault, FaultKind.CLEARED)
         daemon.engine.alarms.submit(record.node_id, FaultEvent(now, kind, Transition.CLEAR, math.nan), now)
-        text = f"CLEAR {record.drive} (node {record.node_id}) {record.fault}: no longer judged by these profiles"
+        if kind is FaultKind.BUS and record.node_id == BUS_DRIVE_ID:  # a bus-off from before: the bus is new
+            text = f"CLEAR bus {record.drive} {record.fault}: the bus was opened anew since it was raised"
+        else:
+            text = f"CLEAR {record.drive} (node {record.node_id}) {record.fault}: no longer judged by these profiles"
         daemon.engine.line(now, 5, text)
         try:
             history.append(HistoryRecord(timestamp=utc_timestamp(datetime.now(timezone.utc)), drive=record.drive,

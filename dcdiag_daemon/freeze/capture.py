@@ -9,17 +9,32 @@ profile's layout sends (frames a step over the step time), with slack, and
 never more than ``MAX_RING_FRAMES``: a bus busier than its profiles says
 shortens the window, it never grows the memory.
 
+The bus itself (bus-off, fault 5) has a window too (drive ``BUS``): every
+drive's frames and the error frames (a ring of their own, ``keep_error``),
+merged in time: what the bus carried up to the controller leaving it.
+
 Frames are told apart by the order they arrived in (a count per ring), not
 by their timestamps: a raise is dated by its step's start, and frames of
 that step that arrived before the raise are "before" frames.
+
+Checkpoints (with a ``snapshot`` function, freeze/state.py): every
+``checkpoint_every`` s of a drive's steps its whole judging state is copied,
+right after a step was judged, with its ring's count then.  A window then
+begins at the newest checkpoint at least ``before`` s before the raise (so
+its "before" part is ``before`` to ``before + checkpoint_every`` s long) and
+carries that checkpoint: its state header, from which a replay of the file
+judges exactly as the daemon did, whatever the detectors remember.  A drive
+keeps only the checkpoints a raise from now on may still choose: at most
+``before / checkpoint_every + 2``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Final, Union
 
+from ..candump import CAN_ERR_FLAG
 from ..codec import SYNC_ID, FrameDecoder, route_key
 from ..core.profile import DriveProfile
 
@@ -28,6 +43,10 @@ Frame = tuple[float, int, Union[bytes, bytearray], bool, bool]  # timestamp, id,
 MAX_RING_FRAMES: Final = 100_000  # per drive: 11 MB or so of frames at most, whatever the profile says
 RING_SLACK: Final = 1.25  # frames beyond the layout's count: SYNC jitter, a repeated or stray frame
 SYNC_KEY: Final = route_key(SYNC_ID, False)
+ERROR_RING_FRAMES: Final = 4096  # error frames kept for a bus-off's file: a storm of them shortens it, no more
+BUS: Final = -1  # the "drive" of a window of the bus
+CHECKPOINT_EVERY: Final = 1.0  # s of a drive's steps between two checkpoints of its state, at least
+CHECKPOINTS_BACK: Final = 4  # at most this many checkpoints within --freeze-before: a long one spaces them out
 
 
 def frames_per_step(profile: DriveProfile, decoder: FrameDecoder, drive: int) -> int:
@@ -69,25 +88,47 @@ class FrameRing:
         return out
 
 
-class Window:
-    """An open capture: ``drive``'s frames from ``start`` to ``end``; ``key`` names it for the caller."""
+class Checkpoint:
+    """A drive's judging state right after its step at ``time``, when its ring had ``count`` frames."""
 
-    def __init__(self, key: str, drive: int, start: float, end: float, opened_at: int):
+    def __init__(self, time: float, count: int, state: object):
+        self.time = time
+        self.count = count
+        self.state = state
+
+
+class Window:
+    """An open capture: ``drive``'s frames from ``start`` to ``end``; ``key`` names it for the caller;
+    ``checkpoint`` the state its frames begin after, None where it has none (its frames begin at ``start``)."""
+
+    def __init__(self, key: str, drive: int, start: float, end: float, opened_at: int,
+                 checkpoint: Checkpoint | None = None):
         self.key = key
         self.drive = drive
         self.start = start
         self.end = end
         self.opened_at = opened_at  # the ring's count when it opened: later frames are "after" frames
+        self.checkpoint = checkpoint
+        self.opened_counts: list[int] = []  # a window of the bus: each ring's count when it opened
 
 
 class FreezeCapture:
     """Rings of every drive of ``decoder``, and the windows open around raises."""
 
-    def __init__(self, profiles: Sequence[DriveProfile], decoder: FrameDecoder, before: float, after: float):
+    def __init__(self, profiles: Sequence[DriveProfile], decoder: FrameDecoder, before: float, after: float,
+                 snapshot: Callable[[object], object] | None = None):
+        """``snapshot(drive)``: a copy of a drive's judging state, for checkpoints; None takes none."""
         self.before = before
         self.after = after
-        self.rings = [FrameRing(ring_capacity(p.step, frames_per_step(p, decoder, i), before + after))
+        self.snapshot = snapshot
+        self.checkpoint_every = max(CHECKPOINT_EVERY, before / CHECKPOINTS_BACK)
+        span = before + after + (self.checkpoint_every if snapshot is not None else 0.0)
+        self.rings = [FrameRing(ring_capacity(p.step, frames_per_step(p, decoder, i), span))
                       for i, p in enumerate(profiles)]
+        self.checkpoints: list[list[Checkpoint]] = [[] for _ in profiles]
+        self._due = [-math.inf] * len(profiles)  # the step time from which each drive's next checkpoint is due
+        self.failed_checkpoints = 0  # snapshots that raised: those windows have no state header
+        self.errors = FrameRing(ERROR_RING_FRAMES)
         by_key: dict[int, list[FrameRing]] = {}
         for key, route in decoder.routes.items():
             drives = sorted({t.drive for t in route.targets})
@@ -111,12 +152,71 @@ class FreezeCapture:
             for ring in rings:
                 ring.append(frame)
 
+    def keep_error(self, can_id: int, data: bytes | bytearray, timestamp: float) -> None:
+        """An error frame (its classes in ``can_id``), kept for a window of the bus as candump writes it."""
+        self.errors.append((timestamp, can_id | CAN_ERR_FLAG, data, True, False))
+
+    def stepped(self, index: int, drive: object, time: float) -> None:
+        """Drive ``index`` (``drive``, for ``snapshot``) judged its step at ``time``: a checkpoint, if one is due."""
+        if time >= self._due[index] and self.snapshot is not None:
+            self._due[index] = time + self.checkpoint_every
+            self.checkpoint(index, drive, time)
+
+    def checkpoint(self, index: int, drive: object, time: float) -> None:
+        """A checkpoint of drive ``index`` now (after its step at ``time``; -inf: before any frame)."""
+        snapshot = self.snapshot
+        if snapshot is None:
+            return
+        try:
+            state = snapshot(drive)
+        except Exception:  # noqa: BLE001 - a state that cannot be copied leaves the files without a header
+            self.failed_checkpoints += 1
+            return
+        kept = self.checkpoints[index]
+        kept.append(Checkpoint(time, self.rings[index].count, state))
+        # the oldest goes once the next one is before enough for a raise now
+        while len(kept) > 2 and kept[1].time <= time - self.before:
+            del kept[0]
+
     def open(self, key: str, drive: int, raise_time: float) -> list[Frame]:
-        """A window around a raise of ``drive`` at ``raise_time``; returns its "before" frames."""
+        """A window around a raise of ``drive`` at ``raise_time``; returns its "before" frames.
+
+        They begin after the newest checkpoint at least ``before`` s before the raise whose frames
+        the ring still holds, or, without one, ``before`` s before it.  ``drive`` ``BUS``: the bus's.
+        """
+        if drive == BUS:
+            return self._open_bus(key, raise_time)
         ring = self.rings[drive]
-        window = Window(key, drive, raise_time - self.before, raise_time + self.after, ring.count)
+        chosen: Checkpoint | None = None
+        for checkpoint in self.checkpoints[drive]:
+            if checkpoint.time <= raise_time - self.before and checkpoint.time < raise_time \
+                    and checkpoint.count >= ring.count - ring.capacity:
+                chosen = checkpoint
+        if chosen is None:
+            window = Window(key, drive, raise_time - self.before, raise_time + self.after, ring.count)
+            frames = ring.since(0, window.start)
+        else:
+            window = Window(key, drive, chosen.time, raise_time + self.after, ring.count, chosen)
+            frames = ring.since(chosen.count)
         self._open.append(window)
-        return ring.since(0, window.start)
+        return frames
+
+    def _open_bus(self, key: str, raise_time: float) -> list[Frame]:
+        rings = self._bus_rings()
+        window = Window(key, BUS, raise_time - self.before, raise_time + self.after, 0)
+        window.opened_counts = [ring.count for ring in rings]
+        self._open.append(window)
+        return _merged([ring.since(0, window.start) for ring in rings])
+
+    def _bus_rings(self) -> list[FrameRing]:
+        return [*self.rings, self.errors]
+
+    def _after(self, window: Window) -> list[Frame]:
+        """The frames of ``window`` since it opened, to its end."""
+        if window.drive != BUS:
+            return self.rings[window.drive].since(window.opened_at, end=window.end)
+        return _merged([ring.since(count, end=window.end)
+                        for ring, count in zip(self._bus_rings(), window.opened_counts)])
 
     @property
     def open_windows(self) -> int:
@@ -129,7 +229,7 @@ class FreezeCapture:
         done = [w for w in self._open if w.end < now]
         if done:
             self._open = [w for w in self._open if w.end >= now]
-        return [(w, self.rings[w.drive].since(w.opened_at, end=w.end)) for w in done]
+        return [(w, self._after(w)) for w in done]
 
     def discard(self, key: str) -> None:
         """Close the window ``key`` without its frames (its file could not be opened)."""
@@ -138,4 +238,21 @@ class FreezeCapture:
     def close_all(self) -> list[tuple[Window, list[Frame]]]:
         """Every open window, with the "after" frames it has so far (at a stop or a reload)."""
         done, self._open = self._open, []
-        return [(w, self.rings[w.drive].since(w.opened_at, end=w.end)) for w in done]
+        return [(w, self._after(w)) for w in done]
+
+
+def _merged(parts: list[list[Frame]]) -> list[Frame]:
+    """The frames of several rings in time, each once (SYNC and a frame two drives share are in both rings)."""
+    seen: set[int] = set()
+    out: list[Frame] = []
+    for part in parts:
+        for frame in part:
+            if id(frame) not in seen:
+                seen.add(id(frame))
+                out.append(frame)
+    out.sort(key=_time)  # stable: frames of one time keep their ring's order
+    return out
+
+
+def _time(frame: Frame) -> float:
+    return frame[0]

@@ -6,6 +6,12 @@ directory fsynced: a file with its own name is complete, whatever happened
 after.  A ``.part`` file is what a crash (``kill -9``, power loss) left
 mid-write; :meth:`FreezeStore.start` removes them.
 
+Beside a file may stand its state header, ``….state.json`` (freeze/state.py:
+the drive's judging state where the file's frames begin, which ``replay``
+loads), written the same way just before the file gets its name; a header
+without its file (a crash between the two renames) is removed at start too.
+The ``.log`` itself stays a plain candump log.
+
 Names sort by time: ``20261215T031200.123Z_x-axis_unidentifiable.log``
 (the raise's time in UTC, the drive, the fault).  The store keeps at most
 ``max_files`` files and ``max_bytes`` bytes of them; the oldest go first.
@@ -26,11 +32,13 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from ..candump import candump_line
+from ..history import fsync_directory, write_all
 from .capture import Frame
 
 FREEZE_DIRECTORY = "freeze"  # under the state directory
 SUFFIX = ".log"
 PART_SUFFIX = ".part"  # appended to the name while it is written
+STATE_SUFFIX = ".state.json"  # a file's state header: its name with this in place of SUFFIX
 DEFAULT_MAX_FILES = 200
 DEFAULT_MAX_MB = 100.0
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -43,8 +51,13 @@ def freeze_name(raise_time: float, drive: str, fault: str) -> str:
     return f"{stamp}_{_UNSAFE.sub('-', drive)}_{_UNSAFE.sub('-', fault)}{SUFFIX}"
 
 
+def state_header_name(name: str) -> str:
+    """The state header's name of the freeze file ``name`` (``….log`` -> ``….state.json``)."""
+    return (name[:-len(SUFFIX)] if name.endswith(SUFFIX) else name) + STATE_SUFFIX
+
+
 class FreezeStore:
-    """The freeze-frame files in ``directory``; one writer (the daemon loop) per directory."""
+    """The freeze-frame files in ``directory``; one writer (freeze/writer.py's thread) per directory."""
 
     def __init__(self, directory: str | os.PathLike, *, max_files: int = DEFAULT_MAX_FILES,
                  max_bytes: int = int(DEFAULT_MAX_MB * 1e6), channel: str = "can0",
@@ -75,14 +88,23 @@ class FreezeStore:
         removed = 0
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
-            complete = []
+            complete, headers = [], {}
             with os.scandir(self.directory) as entries:
                 for entry in entries:
-                    if entry.name.endswith(SUFFIX + PART_SUFFIX):
+                    if entry.name.endswith((SUFFIX + PART_SUFFIX, STATE_SUFFIX + PART_SUFFIX)):
                         os.unlink(entry.path)
                         removed += 1
                     elif entry.name.endswith(SUFFIX) and entry.is_file():
                         complete.append((entry.name, entry.stat().st_size))
+                    elif entry.name.endswith(STATE_SUFFIX) and entry.is_file():
+                        headers[entry.name] = entry.stat().st_size
+            for name, size in list(complete):
+                header = headers.pop(state_header_name(name), None)
+                if header is not None:
+                    complete[complete.index((name, size))] = (name, size + header)
+            for orphan in headers:  # its file never got its name
+                os.unlink(self.directory / orphan)
+                removed += 1
         except OSError as err:
             self._refused(err)
             self.removed_parts = removed
@@ -98,15 +120,6 @@ class FreezeStore:
         """The complete files' names, oldest first."""
         return [name for name, _ in self._kept]
 
-    def unique_name(self, raise_time: float, drive: str, fault: str) -> str:
-        name = freeze_name(raise_time, drive, fault)
-        taken = {n for n, _ in self._kept} | set(self._writing)
-        n = 2
-        stem = name[:-len(SUFFIX)]
-        while name in taken or (self.directory / name).exists():
-            name, n = f"{stem}-{n}{SUFFIX}", n + 1
-        return name
-
     def begin(self, name: str, frames: Iterable[Frame]) -> bool:
         """Open ``name`` under its temporary name and write the frames so far; False if the disk refused."""
         part = self.directory / (name + PART_SUFFIX)
@@ -119,8 +132,9 @@ class FreezeStore:
         self._writing[name] = (fd, 0)
         return self._write(name, frames)
 
-    def finish(self, name: str, frames: Iterable[Frame]) -> bool:
-        """Write the last frames, fsync, give the file its own name; then keep to the bounds."""
+    def finish(self, name: str, frames: Iterable[Frame], header: bytes | None = None) -> bool:
+        """Write the last frames, fsync, write ``header`` (its state header) beside it, give both their own
+        names; then keep to the bounds."""
         if name not in self._writing or not self._write(name, frames):
             return False
         fd, size = self._writing.pop(name)
@@ -131,11 +145,18 @@ class FreezeStore:
             self._abandon(name, fd, err)
             return False
         _close_quietly(fd)
+        header_path = self.directory / state_header_name(name)
+        header_part = header_path.with_name(header_path.name + PART_SUFFIX)
         try:
+            if header is not None:
+                _write_file(header_part, header)
+                os.rename(header_part, header_path)
+                size += len(header)
             os.rename(part, self.directory / name)
-            _fsync_directory(self.directory)
+            fsync_directory(self.directory)
         except OSError as err:
-            _unlink_quietly(part)
+            for path in (part, header_part, header_path):
+                _unlink_quietly(path)
             self.dropped += 1
             self._refused(err)
             return False
@@ -157,9 +178,7 @@ class FreezeStore:
         channel = self.channel
         data = "".join(candump_line(t, i, d, x, r, channel) for t, i, d, x, r in frames).encode("ascii")
         try:
-            view = memoryview(data)
-            while view:
-                view = view[os.write(fd, view):]
+            write_all(fd, data)
         except OSError as err:
             self._writing.pop(name)
             self._abandon(name, fd, err)
@@ -177,6 +196,7 @@ class FreezeStore:
         while len(self._kept) > 1 and (len(self._kept) > self.max_files or self._bytes > self.max_bytes):
             name, size = self._kept.popleft()
             self._bytes -= size
+            _unlink_quietly(self.directory / state_header_name(name))
             try:
                 os.unlink(self.directory / name)
             except FileNotFoundError:
@@ -196,9 +216,11 @@ class FreezeStore:
                   f"judging goes on; said once")
 
 
-def _fsync_directory(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+def _write_file(path: Path, data: bytes) -> None:
+    """``data`` into a new file ``path``, fsynced."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o640)
     try:
+        write_all(fd, data)
         os.fsync(fd)
     finally:
         os.close(fd)

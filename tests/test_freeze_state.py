@@ -1,0 +1,80 @@
+"""A freeze file's state header: a drive's judging state copied to JSON and back into a new drive.
+
+The expected values are the copied drive's own: after a restore, the new drive holds what the old one
+held (the same JSON), shares what it shared, and judges the next frames as the old one does.
+"""
+
+import json
+import math
+
+import pytest
+
+from dcdiag_daemon.core.detectors.parameters import ResistanceChangeDetector, FluxChangeDetector
+from dcdiag_daemon.core.detectors.residual import UNESTIMATED
+from dcdiag_daemon.freeze.state import StateMismatch, capture, profile_fingerprint, restore
+from dcdiag_daemon.pipeline import Pipeline
+from dcdiag_daemon.profiles import load_profiles
+
+from .conftest import DRIVES
+from .test_engine import every_fault_log
+
+PROFILES = load_profiles([DRIVES / "x-axis.yaml"])
+
+
+def run(pipeline, log):
+    events = []
+    for t, m in log:
+        if not m.is_error_frame:
+            events += [(e.kind, e.transition, e.time) for _, e in pipeline.on_frame(m.arbitration_id, m.data, t)]
+    return events
+
+
+def test_a_restored_drive_holds_and_judges_as_the_one_copied():
+    log = every_fault_log(PROFILES[0])
+    split = len(log) // 2
+    daemon = Pipeline(PROFILES, 0.0)
+    run(daemon, log[:split])
+    header = json.dumps(capture(daemon.drives[0]))  # as the writer writes it
+    replay = Pipeline(PROFILES, 0.0)
+    restore(replay.drives[0], json.loads(header))
+    assert json.dumps(capture(replay.drives[0])) == header
+    # from here both judge the same frames the same way, to the last bit of every value
+    assert run(replay, log[split:]) == run(daemon, log[split:])
+    assert json.dumps(capture(replay.drives[0])) == json.dumps(capture(daemon.drives[0]))
+
+
+def test_what_the_drive_shares_stays_shared_and_module_constants_untouched():
+    daemon = Pipeline(PROFILES, 0.0)
+    run(daemon, every_fault_log(PROFILES[0])[:3000])
+    replay = Pipeline(PROFILES, 0.0)
+    drive = replay.drives[0]
+    detectors = drive.diagnosis.detectors
+    before = (UNESTIMATED.passed, UNESTIMATED.value, UNESTIMATED.reason)
+    restore(drive, json.loads(json.dumps(capture(daemon.drives[0]))))
+    resistance = next(d for d in detectors if isinstance(d, ResistanceChangeDetector))
+    flux = next(d for d in detectors if isinstance(d, FluxChangeDetector))
+    assert resistance._estimate is flux._estimate is drive.diagnosis.electrical
+    assert drive.diagnosis.detectors is detectors  # written into in place: the pipeline's references hold
+    assert (UNESTIMATED.passed, UNESTIMATED.value, UNESTIMATED.reason) == before
+    assert math.isnan(before[1])
+
+
+def test_a_header_loads_only_classes_of_the_package():
+    drive = Pipeline(PROFILES, 0.0).drives[0]
+    state = capture(drive)
+    state["attrs"]["diagnosis"]["attrs"]["last_sample"] = {"#": 10_000, "object": "os:system", "attrs": {}}
+    with pytest.raises(StateMismatch, match="'os:system' is not a class of dcdiag_daemon"):
+        restore(drive, state)
+
+
+def test_what_cannot_be_copied_is_refused_with_where_it_was_found():
+    drive = Pipeline(PROFILES, 0.0).drives[0]
+    drive.malformed["stray"] = print
+    with pytest.raises(TypeError, match=r"drive\.malformed\['stray'\]: a builtins\.builtin_function_or_method"):
+        capture(drive)
+
+
+def test_the_fingerprint_tells_profiles_apart():
+    other = load_profiles([DRIVES / "y-axis.yaml"])[0]
+    assert profile_fingerprint(PROFILES[0]) == profile_fingerprint(load_profiles([DRIVES / "x-axis.yaml"])[0])
+    assert profile_fingerprint(PROFILES[0]) != profile_fingerprint(other)
