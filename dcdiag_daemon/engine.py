@@ -24,6 +24,7 @@ from datetime import datetime, timezone
 
 from .alarms import BUS_DRIVE_ID, AlarmSender
 from .bus import error_frame_kinds
+from .candump import CAN_ERR_FLAG
 from .core.decision import FaultKind, Transition
 from .core.diagnosis import FaultEvent
 from .drivestate import DriveView, view_of
@@ -242,7 +243,8 @@ class Engine:
     def _error_frame(self, timestamp: float, can_id: int, data: bytes, now: float) -> None:
         self.pipeline.on_error_frame()
         if self.freeze is not None:
-            self.freeze.capture.keep_error(can_id, data, timestamp)  # error frames are frames: the bus's file has them
+            # error frames are frames: the bus's file has them, as candump writes them
+            self.freeze.capture.keep_error(can_id | CAN_ERR_FLAG, data, timestamp)
         kinds = error_frame_kinds(can_id)
         counts = self.status.error_frames
         for kind in kinds:

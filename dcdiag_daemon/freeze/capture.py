@@ -34,7 +34,6 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Final, Union
 
-from ..candump import CAN_ERR_FLAG
 from ..codec import SYNC_ID, FrameDecoder, route_key
 from ..core.profile import DriveProfile
 
@@ -152,9 +151,10 @@ class FreezeCapture:
             for ring in rings:
                 ring.append(frame)
 
-    def keep_error(self, can_id: int, data: bytes | bytearray, timestamp: float) -> None:
-        """An error frame (its classes in ``can_id``), kept for a window of the bus as candump writes it."""
-        self.errors.append((timestamp, can_id | CAN_ERR_FLAG, data, True, False))
+    def keep_error(self, logged_id: int, data: bytes | bytearray, timestamp: float) -> None:
+        """An error frame, kept for a window of the bus; ``logged_id`` its id as candump writes it (its
+        classes and CAN_ERR_FLAG: an extended id)."""
+        self.errors.append((timestamp, logged_id, data, True, False))
 
     def stepped(self, index: int, drive: object, time: float) -> None:
         """Drive ``index`` (``drive``, for ``snapshot``) judged its step at ``time``: a checkpoint, if one is due."""
