@@ -78,3 +78,20 @@ def test_the_fingerprint_tells_profiles_apart():
     other = load_profiles([DRIVES / "y-axis.yaml"])[0]
     assert profile_fingerprint(PROFILES[0]) == profile_fingerprint(load_profiles([DRIVES / "x-axis.yaml"])[0])
     assert profile_fingerprint(PROFILES[0]) != profile_fingerprint(other)
+
+
+def test_containers_a_new_detector_may_keep_go_and_come_back():
+    from collections import Counter, deque
+
+    from dcdiag_daemon.core.decision import FaultKind
+
+    drive = Pipeline(PROFILES, 0.0).drives[0]
+    kept = {"ring": deque([1.0, math.inf], maxlen=3), "kinds": {FaultKind.FLUX}, "pair": (0.5, None)}
+    drive.malformed.update(Counter(dlc=2))
+    drive.malformed["kept"] = kept
+    state = json.loads(json.dumps(capture(drive)))
+    fresh = Pipeline(PROFILES, 0.0).drives[0]
+    restore(fresh, state)
+    again = fresh.malformed["kept"]
+    assert again == kept and again["ring"].maxlen == 3 and fresh.malformed["dlc"] == 2
+    assert next(iter(again["kinds"])) is FaultKind.FLUX

@@ -16,8 +16,8 @@ Generic on purpose: what a detector keeps is found by walking its attributes
 (``vars`` in plain Python, ``__mypyc_attrs__`` compiled), so a new detector,
 estimate or isolation table needs no code here.  What is captured:
 
-* numbers, strings, booleans, None; lists, tuples, sets, dicts, enums of
-  the package; objects of classes of the package, attribute by attribute.
+* numbers, strings, booleans, None; lists, deques, tuples, sets, dicts,
+  enums of the package; objects of classes of the package, attribute by attribute.
   The same object or list reached twice is written once and referred to
   (``{"ref": n}``): the resistance and flux detectors share one estimate.
 * Not captured: frozen dataclasses, named tuples and frozensets, which are
@@ -41,9 +41,11 @@ import hashlib
 import importlib
 import inspect
 import sys
+from collections import deque
 from typing import Any
 
 PACKAGE = "dcdiag_daemon"
+_PLAIN = frozenset((bool, int, float, str))
 
 
 class StateMismatch(ValueError):
@@ -95,7 +97,7 @@ class _Capture:
         return n
 
     def value(self, value: object, where: str) -> Any:
-        if value is None or type(value) in (bool, int, float, str):
+        if value is None or type(value) in _PLAIN:
             return value
         if isinstance(value, enum.Enum):
             return {"enum": _class_name(value), "name": value.name}
@@ -105,7 +107,13 @@ class _Capture:
             return {"ref": self.seen[id(value)]}
         if type(value) is list:
             n = self._number(value)
+            if all(v is None or type(v) in _PLAIN for v in value):  # a ring of floats, most often: as it is
+                return {"#": n, "list": list(value)}
             return {"#": n, "list": [self.value(v, f"{where}[{i}]") for i, v in enumerate(value)]}
+        if type(value) is deque:
+            n = self._number(value)
+            return {"#": n, "deque": [self.value(v, f"{where}[{i}]") for i, v in enumerate(value)],
+                    "maxlen": value.maxlen}
         if type(value) is tuple:
             return {"tuple": [self.value(v, f"{where}[{i}]") for i, v in enumerate(value)]}
         if isinstance(value, set):
@@ -125,7 +133,9 @@ class _Capture:
                 item = getattr(value, name)
             except AttributeError:  # declared, never set
                 continue
-            if not _is_configuration(item):
+            if item is None or type(item) in _PLAIN:
+                attrs[name] = item
+            elif not _is_configuration(item):
                 attrs[name] = self.value(item, f"{where}.{name}")
         return {"#": n, "object": _class_name(value), "attrs": attrs}
 
@@ -193,6 +203,8 @@ class _Restore:
             return {self.into(None, v, f"{where} item") for v in state["set"]}
         if "list" in state:
             return self._list(existing, state, where)
+        if "deque" in state:
+            return self._deque(existing, state, where)
         if "dict" in state:
             return self._dict(existing, state, where)
         if "object" in state:
@@ -209,6 +221,18 @@ class _Restore:
             out = existing
         else:
             out = values
+        self.made[state["#"]] = out
+        return out
+
+    def _deque(self, existing: object, state: dict, where: str) -> deque:
+        items = [self.into(None, v, f"{where}[{i}]") for i, v in enumerate(state["deque"])]
+        if type(existing) is deque and existing.maxlen == state["maxlen"] and self._writable(existing):
+            out = existing
+            out.clear()
+            out.extend(items)
+        else:
+            out = deque(items, state["maxlen"])
+        self.used.add(id(out))
         self.made[state["#"]] = out
         return out
 
