@@ -129,6 +129,15 @@ def test_a_fault_of_a_drive_no_longer_in_the_profiles_is_cleared_at_start(tmp_pa
     assert history_of(history)[-1] == ("w-axis", "no_data", "clear")
 
 
+def test_a_bus_off_active_at_kill_is_cleared_at_start_as_the_bus_opened_anew(tmp_path):
+    history = FaultHistory(tmp_path)
+    history.append(HistoryRecord("2024-05-01T12:00:00.000Z", "can0", 0, "bus", "raise", None, "RAISE bus can0 bus"))
+    _, sent, lines = run([X], steps(2000.0, 20), FaultHistory(tmp_path), Clock(2000.0), restore=True)
+    assert alarms(sent) == [(0, "cleared")]
+    assert history_of(history)[-1] == ("can0", "bus", "clear")
+    assert "CLEAR bus can0 bus: the bus was opened anew since it was raised" in lines
+
+
 def reload_at(daemon_ref, loaded):
     """Script items: ask for a reload, let its thread load, and go on once it has."""
     return [lambda: daemon_ref[0].reload_requested.set(), None, lambda: loaded.wait(10)]
