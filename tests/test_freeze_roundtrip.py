@@ -22,6 +22,7 @@ from rich.console import Console
 from dcdiag_daemon.candump import read_candump
 from dcdiag_daemon.commands.replay import Replay, replay_file
 from dcdiag_daemon.core.decision import FaultKind, Transition
+from dcdiag_daemon.core.faults import parse_fault
 from dcdiag_daemon.engine import PERIODIC, Callbacks, HistoryWriter
 from dcdiag_daemon.freeze.capture import CHECKPOINT_EVERY
 from dcdiag_daemon.freeze.recorder import FreezeRecorder
@@ -29,6 +30,7 @@ from dcdiag_daemon.freeze.store import FreezeStore, state_header_name
 from dcdiag_daemon.history import FaultHistory
 from dcdiag_daemon.liveview import render
 from dcdiag_daemon.profiles import load_profiles
+from dcdiag_daemon.simulated_frames import FrameSource, SimulatedDrive
 from dcdiag_daemon.status import Snapshot
 
 from .conftest import DRIVES
@@ -121,6 +123,42 @@ def test_replay_keeps_a_file_per_raise_that_replays_to_the_same_fault(tmp_path):
     assert replay.report()["state"] == {"file": str(header_of(path)), "drive": "x-axis", "applied": False,
                                         "after_step": pytest.approx(json.loads(header_of(path).read_text())["after_step"]),
                                         "why": "written with another profile of x-axis: the frames are judged alone"}
+
+
+# A simulated fault per cause (TEAM.md's expected names), on the x-axis's own trajectory: 8 s, the fault from
+# 3 s on (the parameter-change detectors want 3 s of excited motion as their level).
+CAUSE_CASES = ("resistance:x1.3@3s", "demagnetisation:x0.8@3s", "friction:x3@3s", "inertia:x2@3s",
+               "lost-load:x0.4@3s", "current-sensor:gain:x1.1@3s", "speed-sensor:gain:x1.1@3s",
+               "position-sensor:gain:x1.1@3s")
+# cause kinds no case above raises within its 8 s (the detectors' sensitivity, not the freeze files'):
+# their round trip is not shown here
+NOT_RAISED = {getattr(FaultKind, name) for name in ("FRICTION",) if hasattr(FaultKind, name)}
+
+
+def simulated_log(path, spec, seconds=8.0):
+    source = FrameSource([SimulatedDrive(PROFILES[0], (parse_fault(spec),))], 7, horizon=seconds)
+    messages = [(t, can.Message(arbitration_id=can_id, data=data, is_extended_id=extended, channel="vcan0"))
+                for t, can_id, data, extended in source.chunk(round(seconds / PROFILES[0].step))]
+    path.write_text("".join(candump_line(m) for m in timed(messages, T0)), encoding="ascii")
+
+
+def test_each_cause_kinds_file_replays_to_its_raise(tmp_path):
+    """Every kind a cause case raises (the cause kinds 7-14 and what raises beside them): the first file of
+    each kind in each case, replayed alone, raises it at the same moment."""
+    raised_kinds = set()
+    for n, spec in enumerate(CAUSE_CASES):
+        log = tmp_path / f"case-{n}.log"
+        simulated_log(log, spec)
+        raises, report = replayed(log, tmp_path / f"freeze-{n}")
+        firsts = {}
+        for fault in report["drives"][0]["faults"]:
+            kind = FaultKind[fault["kind"].upper()]
+            [raised] = [t for k, t in raises if k is kind and abs(t - fault["raised"]) < 2e-3]
+            firsts.setdefault(kind, (tmp_path / f"freeze-{n}" / fault["freeze"].rsplit("/", 1)[1], kind, raised))
+        assert_each_file_raises_its_fault(firsts.values())
+        raised_kinds |= set(firsts)
+    causes = {kind for kind in FaultKind if kind >= FaultKind.RESISTANCE}
+    assert causes - NOT_RAISED <= raised_kinds, sorted(k.name for k in causes - NOT_RAISED - raised_kinds)
 
 
 def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name(tmp_path):

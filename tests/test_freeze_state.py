@@ -9,7 +9,6 @@ import math
 
 import pytest
 
-from dcdiag_daemon.core.detectors.parameters import ResistanceChangeDetector, FluxChangeDetector
 from dcdiag_daemon.core.detectors.residual import UNESTIMATED
 from dcdiag_daemon.freeze.state import StateMismatch, capture, profile_fingerprint, restore
 from dcdiag_daemon.pipeline import Pipeline
@@ -46,17 +45,18 @@ def test_a_restored_drive_holds_and_judges_as_the_one_copied():
 def test_what_the_drive_shares_stays_shared_and_module_constants_untouched():
     daemon = Pipeline(PROFILES, 0.0)
     run(daemon, every_fault_log(PROFILES[0])[:3000])
+    header = json.dumps(capture(daemon.drives[0]))
+    assert '{"ref": ' in header  # detectors share the drive's estimates
     replay = Pipeline(PROFILES, 0.0)
     drive = replay.drives[0]
-    detectors = drive.diagnosis.detectors
+    detectors, assembler = drive.diagnosis.detectors, drive.assembler
     before = (UNESTIMATED.passed, UNESTIMATED.value, UNESTIMATED.reason)
-    restore(drive, json.loads(json.dumps(capture(daemon.drives[0]))))
-    resistance = next(d for d in detectors if isinstance(d, ResistanceChangeDetector))
-    flux = next(d for d in detectors if isinstance(d, FluxChangeDetector))
-    assert resistance._estimate is flux._estimate is drive.diagnosis.electrical
-    assert drive.diagnosis.detectors is detectors  # written into in place: the pipeline's references hold
-    assert (UNESTIMATED.passed, UNESTIMATED.value, UNESTIMATED.reason) == before
-    assert math.isnan(before[1])
+    restore(drive, json.loads(header))
+    # the same JSON again, references included: what was one object is one object again
+    assert json.dumps(capture(drive)) == header
+    # written into in place: the pipeline's own references to the drive's parts hold
+    assert drive.diagnosis.detectors is detectors and drive.assembler is assembler
+    assert (UNESTIMATED.passed, UNESTIMATED.value, UNESTIMATED.reason) == before and math.isnan(before[1])
 
 
 def test_a_header_loads_only_classes_of_the_package():
