@@ -50,13 +50,13 @@ def test_what_the_drive_shares_stays_shared_and_module_constants_untouched():
     replay = Pipeline(PROFILES, 0.0)
     drive = replay.drives[0]
     detectors, assembler = drive.diagnosis.detectors, drive.assembler
-    before = (UNESTIMATED.passed, UNESTIMATED.value, UNESTIMATED.reason)
+    before = (UNESTIMATED.passed, UNESTIMATED.reason)
     restore(drive, json.loads(header))
     # the same JSON again, references included: what was one object is one object again
     assert json.dumps(capture(drive)) == header
     # written into in place: the pipeline's own references to the drive's parts hold
     assert drive.diagnosis.detectors is detectors and drive.assembler is assembler
-    assert (UNESTIMATED.passed, UNESTIMATED.value, UNESTIMATED.reason) == before and math.isnan(before[1])
+    assert (UNESTIMATED.passed, UNESTIMATED.reason) == before and math.isnan(UNESTIMATED.value)
 
 
 def test_a_header_loads_only_classes_of_the_package():
