@@ -373,3 +373,17 @@ def test_a_disk_too_far_behind_keeps_no_file_for_the_next_raises_and_says_so_onc
     disk.release.set()
     recorder.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(n.split("/")[1] for n in names[:2])
+
+
+def test_a_replays_writer_keeps_every_file_however_far_behind_its_disk_is(tmp_path, monkeypatch):
+    """Replay (no bound) neither drops nor waits: the finishes that make room come from its own thread."""
+    disk = StuckDisk(monkeypatch)
+    store = FreezeStore(tmp_path)
+    store.start()
+    recorder = FreezeRecorder(store, PROFILES, FrameDecoder(PROFILES), before=0.1, after=0.1, max_pending=None)
+    raises = [T0 + 1.0 + 0.005 * k for k in range(40)]  # 40 raises within 0.2 s, more than MAX_PENDING
+    names = record(recorder, bus_frames(1.5), raises)
+    assert len(names) == 40 and all(names)
+    disk.release.set()
+    recorder.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(n.split("/")[1] for n in names)

@@ -210,7 +210,7 @@ class Replay:
                                 warn=lambda text: print(f"warning: {text}", file=sys.stderr))
             store.start()
             freeze = FreezeRecorder(store, self.profiles, pipeline.decoder, before, after,
-                                    prefix=os.path.join(directory, ""), block=True)
+                                    prefix=os.path.join(directory, ""), max_pending=None)
         self.engine = Engine(pipeline, self.sender, "replay", None, t, self.observers, freeze=freeze)
         self.engine.bus_up(t)
         self.engine.status.bus_state = "replay"

@@ -34,11 +34,11 @@ STATE_FORMAT = "dcdiag-daemon freeze state 1"  # a state header's "format": what
 class FreezeRecorder:
     def __init__(self, store: FreezeStore, profiles: Sequence[DriveProfile], decoder: FrameDecoder,
                  before: float = DEFAULT_BEFORE, after: float = DEFAULT_AFTER, prefix: str = f"{FREEZE_DIRECTORY}/",
-                 block: bool = False, max_pending: int = MAX_PENDING):
+                 max_pending: int | None = MAX_PENDING):
         """``prefix`` goes before a file's name in what ``on_raise`` returns: the state directory's
         ``freeze/`` for the history, which names the files relative to the state directory.  ``store``
-        is started (its files listed); the recorder's writer thread owns it from here on.  ``block``:
-        a raise waits for a writer ``max_pending`` files behind (replay) instead of keeping no file."""
+        is started (its files listed); the recorder's writer thread owns it from here on.  A raise finding
+        ``max_pending`` files waiting for the disk keeps none; None keeps every one (replay)."""
         if before < 0 or after < 0:
             raise ValueError(f"--freeze-before and --freeze-after must be >= 0 s, got {before:g} and {after:g}")
         self.store = store
@@ -47,7 +47,7 @@ class FreezeRecorder:
         self.prefix = prefix
         self._taken = set(store.files)  # names in use: the files at the start, and the last ones given
         self._given: deque[str] = deque()
-        self.writer = FreezeWriter(store, max_pending, block)
+        self.writer = FreezeWriter(store, max_pending)
         self._new_capture(profiles, decoder)
 
     def _new_capture(self, profiles: Sequence[DriveProfile], decoder: FrameDecoder) -> None:

@@ -5,8 +5,10 @@ its window has ended) and goes on judging; the thread writes them in the
 order handed over.  Bounded: at most ``max_pending`` files between their
 begin and their finish on the thread, each holding at most a ring of frames;
 a raise beyond that (a disk far behind a storm of faults) keeps no file, and
-that is said once.  In replay (``block``) a begin waits for room instead:
-a replay has no bus to keep up with, and keeps every file.
+that is said once.  In replay (``max_pending`` None) every file is kept: a
+replay has no bus to keep up with, and what waits for its disk is bounded by
+the windows it has open (it cannot wait for room: the finishes that make
+room come from its own thread).
 
 ``close`` (a clean stop) waits until everything handed over is written,
 fsynced and named.  A ``kill -9`` leaves the files already named complete
@@ -31,15 +33,14 @@ MAX_PENDING = 32  # files handed over and not yet completed by the thread
 
 
 class FreezeWriter:
-    def __init__(self, store: FreezeStore, max_pending: int = MAX_PENDING, block: bool = False):
+    def __init__(self, store: FreezeStore, max_pending: int | None = MAX_PENDING):
         self.store = store
         self.max_pending = max_pending
-        self.block = block
         self.skipped = 0  # raises that found the thread max_pending files behind: no file
         self._warn = store.warn
         self._said: queue.SimpleQueue[str] = queue.SimpleQueue()
         store.warn = self._said.put  # the store speaks on this thread; the loop says it
-        self._room = threading.Semaphore(max_pending)
+        self._room = threading.Semaphore(max_pending) if max_pending is not None else None
         # a file's begin or finish; an event to set once all before it is done; None: stop
         self._jobs: queue.SimpleQueue[tuple[str, list[Frame], Callable[[], bytes] | None, bool]
                                       | threading.Event | None] = queue.SimpleQueue()
@@ -49,7 +50,7 @@ class FreezeWriter:
 
     def begin(self, name: str, frames: list[Frame]) -> bool:
         """Hand over a new file with its first frames; False (no file) where the thread is too far behind."""
-        if not self._room.acquire(blocking=self.block):
+        if self._room is not None and not self._room.acquire(blocking=False):
             self.skipped += 1
             if not self._said_behind:
                 self._said_behind = True
@@ -104,5 +105,5 @@ class FreezeWriter:
                 log.error("writing freeze frames %s: %s", name, err, exc_info=err)
                 self._said.put(f"freeze frames {name} not kept: {type(err).__name__}: {err}")
             finally:
-                if last:
+                if last and self._room is not None:
                     self._room.release()
