@@ -125,17 +125,15 @@ def test_replay_keeps_a_file_per_raise_that_replays_to_the_same_fault(tmp_path):
                                         "why": "written with another profile of x-axis: the frames are judged alone"}
 
 
-# A simulated fault per cause (TEAM.md's expected names), on the x-axis's own trajectory: 8 s, the fault from
-# 3 s on (the parameter-change detectors want 3 s of excited motion as their level).
-CAUSE_CASES = ("resistance:x1.3@3s", "demagnetisation:x0.8@3s", "friction:x3@3s", "inertia:x2@3s",
-               "lost-load:x0.4@3s", "current-sensor:gain:x1.1@3s", "speed-sensor:gain:x1.1@3s",
-               "position-sensor:gain:x1.1@3s")
-# cause kinds no case above raises within its 8 s (the detectors' sensitivity, not the freeze files'):
-# their round trip is not shown here
-NOT_RAISED = {getattr(FaultKind, name) for name in ("FRICTION",) if hasattr(FaultKind, name)}
+# A simulated fault per cause (TEAM.md's expected names), on the x-axis's own trajectory, the fault from 3 s on
+# (the parameter-change detectors want 3 s of excited motion as their level), and the seconds simulated:
+# friction, the slowest to tell, gets 10.
+CAUSE_CASES = (("resistance:x1.3@3s", 8.0), ("demagnetisation:x0.8@3s", 8.0), ("friction:x5@3s", 10.0),
+               ("inertia:x2@3s", 8.0), ("lost-load:x0.4@3s", 8.0), ("current-sensor:gain:x1.1@3s", 8.0),
+               ("speed-sensor:gain:x1.1@3s", 8.0), ("position-sensor:gain:x1.1@3s", 8.0))
 
 
-def simulated_log(path, spec, seconds=8.0):
+def simulated_log(path, spec, seconds):
     source = FrameSource([SimulatedDrive(PROFILES[0], (parse_fault(spec),))], 7, horizon=seconds)
     messages = [(t, can.Message(arbitration_id=can_id, data=data, is_extended_id=extended, channel="vcan0"))
                 for t, can_id, data, extended in source.chunk(round(seconds / PROFILES[0].step))]
@@ -146,9 +144,9 @@ def test_each_cause_kinds_file_replays_to_its_raise(tmp_path):
     """Every kind a cause case raises (the cause kinds 7-14 and what raises beside them): the first file of
     each kind in each case, replayed alone, raises it at the same moment."""
     raised_kinds = set()
-    for n, spec in enumerate(CAUSE_CASES):
+    for n, (spec, seconds) in enumerate(CAUSE_CASES):
         log = tmp_path / f"case-{n}.log"
-        simulated_log(log, spec)
+        simulated_log(log, spec, seconds)
         raises, report = replayed(log, tmp_path / f"freeze-{n}")
         firsts = {}
         for fault in report["drives"][0]["faults"]:
@@ -158,7 +156,7 @@ def test_each_cause_kinds_file_replays_to_its_raise(tmp_path):
         assert_each_file_raises_its_fault(firsts.values())
         raised_kinds |= set(firsts)
     causes = {kind for kind in FaultKind if kind >= FaultKind.RESISTANCE}
-    assert causes - NOT_RAISED <= raised_kinds, sorted(k.name for k in causes - NOT_RAISED - raised_kinds)
+    assert causes <= raised_kinds, sorted(k.name for k in causes - raised_kinds)
 
 
 def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name(tmp_path):
