@@ -197,8 +197,10 @@ class _Restore:
             if not issubclass(cls, enum.Enum):
                 raise StateMismatch(f"{where}: {state['enum']!r} is not an enumeration")
             return cls[state["name"]]
-        if "tuple" in state:
-            return tuple(self.into(None, v, f"{where}[{i}]") for i, v in enumerate(state["tuple"]))
+        if "tuple" in state:  # its objects written into those of the tuple it replaces, where it has them
+            items = state["tuple"]
+            olds = existing if type(existing) is tuple and len(existing) == len(items) else (None,) * len(items)
+            return tuple(self.into(old, v, f"{where}[{i}]") for i, (old, v) in enumerate(zip(olds, items)))
         if "set" in state:
             return {self.into(None, v, f"{where} item") for v in state["set"]}
         if "list" in state:
