@@ -44,12 +44,14 @@ import sys
 from collections import deque
 from typing import Any
 
+from ..errors import DataError
+
 PACKAGE = "dcdiag_daemon"
 _PLAIN = frozenset((bool, int, float, str))
 
 
-class StateMismatch(ValueError):
-    """A state that does not fit the objects it is restored into."""
+class StateMismatch(DataError, ValueError):
+    """A state header that does not fit the objects it is restored into, or names what it may not."""
 
 
 def profile_fingerprint(profile: object) -> str:
