@@ -229,13 +229,14 @@ def test_kill_9_of_the_daemon_while_a_freeze_frame_is_written(tmp_path):
     finally:
         daemon.kill()
         daemon.stderr.close()
-    # the jam raises eq. 19 and the residual at one step: a file each, begun by the writer thread as its
-    # record is appended; killed within their windows, each is a .part, or not begun yet: nothing
+    # the jam raises eq. 19 and the residual at one step: a file each, begun by the writer thread while the
+    # loop appends the records; killed within their windows, a record's file is a .part, or not begun yet
     parts = list((tmp_path / "freeze").glob("*.part"))
     records = FaultHistory(tmp_path).recent(10)
     assert parts and records and all(r.action == "raise" for r in records)
     assert not list((tmp_path / "freeze").glob("*.log"))
-    assert {f"freeze/{p.name[:-len('.part')]}" for p in parts} <= {r.freeze for r in records}
+    assert {r.freeze for r in records} <= {f"freeze/{p.name[:-len('.part')]}" for p in parts} | \
+        {r.freeze for r in records if not list((tmp_path / "freeze").glob(r.freeze.split("/")[1] + "*"))}
     again = subprocess.run(command + ["--duration", "1"], capture_output=True, text=True, timeout=60)
     assert f"FREEZE removed {len(parts)} incomplete freeze-frame file(s) a crash left in" in again.stderr
     assert not list((tmp_path / "freeze").glob("*.part"))
