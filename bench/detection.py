@@ -3,6 +3,7 @@
     python -m bench.detection [--quick] [--runs N] [--seed S] [--json F]
                               [--profiles NAME,...] [--faults TEXT,...] [--trajectories cnc,cruise]
                               [--serviceable-steps N] [--workers W]
+    python -m bench.detection --from-json F [F ...]
 
 For each example profile (drives/*.yaml) and two motors of other sizes
 (``bench.identify.motors``: a 100 W servo and a 1 kW drive, their gamma placed
@@ -547,6 +548,33 @@ def report(faulty: Sequence[Outcome], serviceable: Sequence[Outcome], case_list:
     return lines
 
 
+def print_report(outcomes: Sequence[Outcome], gammas: dict[str, float], runs: int, seed: int) -> None:
+    """The header (drives, the gamma of those without a calibrated profile) and the tables, on stdout."""
+    faulty = [o for o in outcomes if o.label != "serviceable"]
+    serviceable = [o for o in outcomes if o.label == "serviceable"]
+    case_list = list({c.name: c for p in motors() for c in cases(p)}.values())
+    trajectories = [t for t in TRAJECTORIES if any(o.trajectory == t for o in outcomes)]
+    print(f"# bench.detection: {', '.join(gammas)}; {', '.join(trajectories)}; {runs} run(s) per fault; seed {seed}; "
+          + ", ".join(f"{name} gamma {gamma:g}" for name, gamma in gammas.items() if name not in EXAMPLES))
+    print("\n".join(report(faulty, serviceable, case_list, trajectories, seed)))
+
+
+def from_json(paths: Sequence[str]) -> int:
+    """The tables of earlier ``--json`` files of one seed, merged: e.g. a faulty and a serviceable part."""
+    loaded = []
+    for path in paths:
+        with open(path, encoding="utf-8") as f:
+            loaded.append(json.load(f))
+    seeds = {d["seed"] for d in loaded}
+    if len(seeds) != 1:
+        print(f"error: {', '.join(paths)} hold seeds {sorted(seeds)}; merge the runs of one seed", file=sys.stderr)
+        return 2
+    gammas = {name: v["gamma"] for d in loaded for name, v in d["profiles"].items()}
+    outcomes = [Outcome(**o) for d in loaded for o in d["outcomes"]]
+    print_report(outcomes, gammas, max(d["runs"] for d in loaded), seeds.pop())
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.detection", description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="x-axis only, 1 run per fault, 10 serviceable runs per "
@@ -554,38 +582,37 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=3, help="runs per fault, profile and trajectory (default 3)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", metavar="F", help="write every run's outcome as JSON")
+    parser.add_argument("--from-json", nargs="+", metavar="F", help="simulate nothing: print the tables of these "
+                        "--json files of one seed, merged (a faulty-only and a serviceable-only part, say)")
     parser.add_argument("--profiles", help="comma-separated profile names (default: all five)")
-    parser.add_argument("--faults", help="comma-separated texts: only the faults whose name holds one")
+    parser.add_argument("--faults", help="comma-separated texts: only the faults whose name holds one (none: a "
+                        "text no fault holds, e.g. -)")
     parser.add_argument("--trajectories", default=",".join(TRAJECTORIES))
     parser.add_argument("--serviceable-steps", type=float, default=SERVICEABLE_STEPS,
                         help=f"serviceable steps per trajectory (default {SERVICEABLE_STEPS:.0e}); 0: none")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args(argv)
+    if args.from_json:
+        return from_json(args.from_json)
     runs = 1 if args.quick else args.runs
     serviceable_steps = min(args.serviceable_steps, 10 * SECONDS / 1e-3) if args.quick else args.serviceable_steps
-    trajectories = args.trajectories.split(",")
     started = time.perf_counter()
     profiles = profiles_under_test(args.quick, args.seed, args.workers,
                                    args.profiles.split(",") if args.profiles else None)
     only = args.faults.split(",") if args.faults else None
-    faulty_tasks, serviceable_tasks = make_tasks(profiles, trajectories, runs, args.seed,
+    faulty_tasks, serviceable_tasks = make_tasks(profiles, args.trajectories.split(","), runs, args.seed,
                                                  int(serviceable_steps) if serviceable_steps else 0, only)
     if not serviceable_steps:
         serviceable_tasks = []
     outcomes = run_tasks(faulty_tasks + serviceable_tasks, args.workers)
-    faulty = [o for o in outcomes if o.label != "serviceable"]
-    serviceable = [o for o in outcomes if o.label == "serviceable"]
-    case_list = list({c.name: c for p in profiles for c in cases(p)}.values())
-    print(f"# bench.detection: {', '.join(p.name for p in profiles)}; {', '.join(trajectories)}; "
-          f"{runs} run(s) per fault; seed {args.seed}; "
-          + ", ".join(f"{p.name} gamma {p.gamma:g}" for p in profiles if p.name not in EXAMPLES))
-    print("\n".join(report(faulty, serviceable, case_list, trajectories, args.seed)))
-    print(f"\n{sum(o.steps for o in serviceable) + len(faulty) * int(SECONDS / 1e-3):.3g} steps in "
+    gammas = {p.name: p.gamma for p in profiles}
+    print_report(outcomes, gammas, runs, args.seed)
+    print(f"\n{sum(o.steps if o.label == 'serviceable' else int(SECONDS / 1e-3) for o in outcomes):.3g} steps in "
           f"{time.perf_counter() - started:.0f} s", file=sys.stderr)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump({"seed": args.seed, "runs": runs, "seconds": SECONDS, "onset_window": ONSET_WINDOW,
-                       "profiles": {p.name: {"gamma": p.gamma} for p in profiles},
+                       "profiles": {name: {"gamma": gamma} for name, gamma in gammas.items()},
                        "outcomes": [asdict(o) for o in outcomes]}, f, indent=0, default=str)
     return 0
 

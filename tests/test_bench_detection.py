@@ -94,3 +94,6 @@ def test_a_quick_run_prints_the_tables_and_writes_every_run(tmp_path):
     # one run of each fault whose name holds 'resistance' or 'dropout', one serviceable run of 20 s
     assert labels == ["position-sensor:dropout", "resistance:x1.2", "serviceable", "speed-sensor:dropout"]
     assert all(o["profile"] == "x-axis" and o["trajectory"] == "cnc" for o in runs)
+    again = subprocess.run([sys.executable, "-m", "bench.detection", "--from-json", str(out)], cwd=REPO,
+                           capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and again.stdout == done.stdout  # the tables from the file, not simulated again
