@@ -43,11 +43,11 @@ The per-step path is scalar arithmetic on floats (compiled, setup.py): the
 from __future__ import annotations
 
 import math
-from math import isfinite, sqrt
+from math import sqrt
 from typing import Final
 
 from .profile import DriveProfile
-from .sample import Sample
+from .sample import Sample, finite
 
 FLOOR_SHARE: Final = 1e-4
 """A channel's noise never falls below h_i/3 times this share of its full scale (I_max, w_max, w_max*T)."""
@@ -184,7 +184,7 @@ class StateEstimator:
         # The three scalar updates are written out, one per channel, not one function over an index:
         # compiled, the ten entries stay C doubles in locals; a shared function would box them per call.
         # correct with the current reading: H = [1, 0, 0, 0]
-        if isfinite(i_y):
+        if finite(i_y):
             s = p00 + r_i
             nu = i_y - i1
             self.nu_current = nu / sqrt(s)
@@ -203,7 +203,7 @@ class StateEstimator:
         else:
             self.nu_current = math.nan
         # the speed reading: H = [0, 1, 0, 0]
-        if isfinite(w_y):
+        if finite(w_y):
             s = p11 + r_w
             nu = w_y - w1
             self.nu_speed = nu / sqrt(s)
@@ -222,7 +222,7 @@ class StateEstimator:
         else:
             self.nu_speed = math.nan
         # the angle reading: H = [0, 0, 1, 0]
-        if isfinite(phi_y):
+        if finite(phi_y):
             s = p22 + r_phi
             nu = phi_y - phi1
             self.nu_position = nu / sqrt(s)
@@ -240,8 +240,8 @@ class StateEstimator:
             p02, p12, p22, p23 = p02 - k0 * p22, p12 - k1 * p22, p22 - k2 * p22, p23 - k2 * p23
         else:
             self.nu_position = math.nan
-        if not (isfinite(i1) and isfinite(w1) and isfinite(phi1) and isfinite(m0) and isfinite(p33)
-                and isfinite(u)):
+        if not (finite(i1) and finite(w1) and finite(phi1) and finite(m0) and finite(p33)
+                and finite(u)):
             self.reset()
             return False
         self.current, self.speed, self.position, self.load = i1, w1, phi1, m0
@@ -259,7 +259,7 @@ class StateEstimator:
         i_y, w_y, phi_y, u = sample.current, sample.speed, sample.position, sample.voltage
         self.valid = False
         self.nu_current = self.nu_speed = self.nu_position = math.nan
-        if not (isfinite(i_y) and isfinite(w_y) and isfinite(phi_y) and isfinite(u)):
+        if not (finite(i_y) and finite(w_y) and finite(phi_y) and finite(u)):
             return False
         self.current, self.speed, self.position, self.load = i_y, w_y, phi_y, 0.0
         self._voltage = u

@@ -60,6 +60,8 @@ import math
 from collections.abc import Sequence
 from typing import Final
 
+from .sample import finite
+
 ELECTRICAL: Final = ("R", "L", "kE")
 """The names of theta_e, in the order of an electrical row."""
 MECHANICAL: Final = ("kM/J", "kfr/J", "M/J")
@@ -73,20 +75,20 @@ DEFAULT_MIN_EXCITATION: Final = 1e-3
 
 
 def electrical_row(current_start: float, current_end: float, current_integral: float, speed_integral: float,
-                   span: float) -> tuple[float, float, float]:
+                   span: float) -> list[float]:
     """The regressors of the electrical equation over a window of ``span`` s, for theta_e = [R, L, kE].
 
     Its value (left-hand side) is ``voltage_integral / span``, the mean voltage.
     """
-    return (current_integral / span, (current_end - current_start) / span, speed_integral / span)
+    return [current_integral / span, (current_end - current_start) / span, speed_integral / span]
 
 
-def mechanical_row(current_integral: float, speed_integral: float, span: float) -> tuple[float, float, float]:
+def mechanical_row(current_integral: float, speed_integral: float, span: float) -> list[float]:
     """The regressors of the mechanical equation over a window, for theta_m = [kM/J, kfr/J, M/J].
 
     Its value is ``(speed_end - speed_start) / span``, the mean acceleration.
     """
-    return (current_integral / span, -speed_integral / span, -1.0)
+    return [current_integral / span, -speed_integral / span, -1.0]
 
 
 class ChannelNoise:
@@ -131,9 +133,10 @@ class Window:
         self.span = length * step
         self.current_noise = current_noise if current_noise is not None else ChannelNoise(0.0)
         self.speed_noise = speed_noise if speed_noise is not None else ChannelNoise(0.0)
-        self.electrical_regressors: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+        # a new list per closed window, never changed after: a caller may keep the rows it is given
+        self.electrical_regressors: list[float] = [math.nan, math.nan, math.nan]
         self.electrical_value = math.nan
-        self.mechanical_regressors: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+        self.mechanical_regressors: list[float] = [math.nan, math.nan, math.nan]
         self.mechanical_value = math.nan
         self._steps = -1  # steps into the open window; -1: none open
         self._current_start = self._current_last = self._speed_start = self._speed_last = math.nan
@@ -149,7 +152,7 @@ class Window:
 
     def push(self, current: float, speed: float, voltage: float, continuous: bool = True) -> bool:
         """One step's readings (A, rad/s, V; voltage nan when not measured); True when a window closes here."""
-        if math.isnan(current) or math.isnan(speed) or math.isinf(current) or math.isinf(speed):
+        if not (finite(current) and finite(speed)):
             self._steps = -1
             return False
         if self._steps < 0 or not continuous:
@@ -263,37 +266,60 @@ class RecursiveLeastSquares:
         self.updates = 0
         self._cost = 0.0  # forgotten sum of w * e_prior * e_posterior: the weighted squared residuals
         self._count = 0.0  # forgotten number of rows that updated theta
+        # scratch of each update, made once: P phi, and the excitation test's scaling and Cholesky factor
+        self._p_phi = [0.0] * n
+        self._scale = [0.0] * n
+        self._lower = [0.0] * (n * n)
 
-    def update(self, phi: Sequence[float], y: float, weight: float = 1.0) -> bool:
+    def update(self, phi: list[float], y: float, weight: float = 1.0) -> bool:
         """One row; returns ``excited``: True if theta and P were updated, False if held.
 
         A row with a non-finite entry or a weight that is not positive is ignored (returns False).
         """
+        # Once per window (setup.py compiles it): plain loops over lists kept from the start, no
+        # generator, comprehension or list made per row; the sums keep the order of sum(): results
+        # are those of the plain-Python reference to the last bit.
         n, lam = self.n, self.forgetting
-        if not (weight > 0.0 and math.isfinite(weight) and math.isfinite(y)) \
-                or not all(math.isfinite(v) for v in phi) or len(phi) != n:
+        if len(phi) != n or not (weight > 0.0 and finite(weight) and finite(y)):
             return False
+        for i in range(n):
+            if not finite(phi[i]):
+                return False
         info = self.information
         for i in range(n):
             row = info[i]
+            weighted = weight * phi[i]
             for j in range(n):
-                row[j] = lam * row[j] + weight * phi[i] * phi[j]
-        self.excited = _least_scaled_eigenvalue_above(info, self.min_excitation)
+                row[j] = lam * row[j] + weighted * phi[j]
+        self.excited = _least_scaled_eigenvalue_above(info, self.min_excitation, self._scale, self._lower)
         if not self.excited:
             return False
-        p, theta = self.covariance, self.theta
-        p_phi = [sum(p[i][j] * phi[j] for j in range(n)) for i in range(n)]
-        denominator = lam / weight + sum(phi[i] * p_phi[i] for i in range(n))
-        error = y - sum(phi[i] * theta[i] for i in range(n))
-        gain = [v / denominator for v in p_phi]
+        p, theta, p_phi = self.covariance, self.theta, self._p_phi
+        spread = 0.0  # phi' P phi
         for i in range(n):
-            theta[i] += gain[i] * error
-        for i in range(n):  # the upper triangle, mirrored: P stays symmetric to rounding
-            for j in range(i, n):
-                v = (p[i][j] - gain[i] * p_phi[j]) / lam
-                p[i][j] = v
+            row = p[i]
+            v = 0.0
+            for j in range(n):
+                v += row[j] * phi[j]
+            p_phi[i] = v
+            spread += phi[i] * v
+        prediction = 0.0
+        for i in range(n):
+            prediction += phi[i] * theta[i]
+        error = y - prediction
+        denominator = lam / weight + spread
+        for i in range(n):
+            gain = p_phi[i] / denominator
+            theta[i] += gain * error
+            row = p[i]
+            for j in range(i, n):  # the upper triangle, mirrored: P stays symmetric to rounding
+                v = (row[j] - gain * p_phi[j]) / lam
+                row[j] = v
                 p[j][i] = v
-        posterior = y - sum(phi[i] * theta[i] for i in range(n))
+        prediction = 0.0
+        for i in range(n):
+            prediction += phi[i] * theta[i]
+        posterior = y - prediction
         self._cost = lam * self._cost + weight * error * posterior
         self._count = lam * self._count + 1.0
         self.updates += 1
@@ -310,30 +336,34 @@ class RecursiveLeastSquares:
         return [math.sqrt(max(self.covariance[i][i], 0.0)) for i in range(self.n)]
 
 
-def _least_scaled_eigenvalue_above(matrix: list[list[float]], bound: float) -> bool:
+def _least_scaled_eigenvalue_above(matrix: list[list[float]], bound: float, scale: list[float],
+                                   lower: list[float]) -> bool:
     """Whether D^-1/2 M D^-1/2 - bound*I is positive definite, D = diag(M): Cholesky succeeds.
 
     D^-1/2 M D^-1/2 has unit diagonal (the cosines between the regressor
     columns); its least eigenvalue is 0 when a column is a combination of
-    the others, 1 when they are orthogonal.
+    the others, 1 when they are orthogonal.  ``scale`` (n) and ``lower``
+    (n*n, row-major) are the caller's scratch, overwritten.
     """
     n = len(matrix)
-    scale = [0.0] * n
     for i in range(n):
         d = matrix[i][i]
         if not d > 0.0:
             return False
         scale[i] = 1.0 / math.sqrt(d)
-    lower = [[0.0] * n for _ in range(n)]
     for i in range(n):
+        row, scale_i, base_i = matrix[i], scale[i], i * n
         for j in range(i + 1):
-            s = matrix[i][j] * scale[i] * scale[j] - (bound if i == j else 0.0)
+            s = row[j] * scale_i * scale[j]
+            if i == j:
+                s -= bound
+            base_j = j * n
             for k in range(j):
-                s -= lower[i][k] * lower[j][k]
+                s -= lower[base_i + k] * lower[base_j + k]
             if i == j:
                 if not s > 0.0:
                     return False
-                lower[i][i] = math.sqrt(s)
+                lower[base_i + i] = math.sqrt(s)
             else:
-                lower[i][j] = s / lower[j][j]
+                lower[base_i + j] = s / lower[base_j + j]
     return True

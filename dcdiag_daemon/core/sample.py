@@ -2,8 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 ROLES = ("current", "speed", "position", "planned_speed", "voltage")
 """The measurements of a step; ``voltage`` is optional in a layout."""
+
+
+def finite(x: float) -> bool:
+    """``math.isfinite(x)`` for the per-step path: compiled, ``math.isfinite`` is called through the
+    interpreter (its name looked up in a dict, the float boxed), this is two comparisons of doubles.
+    nan compares False with anything."""
+    return -math.inf < x < math.inf
 
 
 class Sample:
