@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 BENCHMARKS = ("startup", "pipeline", "end_to_end", "replay", "memory", "calibrate", "mqtt", "identify")
-FREEZE_OPTION = ("pipeline", "memory")  # the benchmarks that take --freeze
+FREEZE_OPTION = ("memory",)  # the benchmarks that take --freeze (pipeline keeps freeze frames always)
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"benchmarks to run (default: all): {', '.join(BENCHMARKS)}")
     parser.add_argument("--quick", action="store_true", help="smaller runs: all of them within a minute")
     parser.add_argument("--freeze", action="store_true",
-                        help="pipeline and memory with freeze frames kept (memory: in a fault storm)")
+                        help="memory in a fault storm with freeze frames kept (pipeline keeps them always)")
     parser.add_argument("--child", metavar="NAME", help=argparse.SUPPRESS)  # one benchmark, in this process
     args = parser.parse_args(argv)
     unknown = set(args.names) - set(BENCHMARKS)

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import cantools
 import pytest
@@ -10,6 +11,7 @@ import pytest
 from bench import drives
 from bench.__main__ import main
 from bench.end_to_end import toggling_drives, toggling_frames
+from bench.pipeline import component_us_per_step, per_step_estimates, require_every_estimate
 from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.pipeline import Pipeline
 
@@ -56,6 +58,25 @@ def test_the_alarm_harness_raises_and_clears_every_faulty_drive_in_turn():
     # every drive is faulty in turn, raised and cleared more than once: the harness exercises all eight
     assert {node for _, node, tr in expected if tr is Transition.CLEAR} == set(range(1, 9))
     assert len(expected) >= 2 * 8 * 2
+
+
+def test_the_pipeline_benchmark_runs_every_estimate_on_every_drive_and_refuses_less():
+    # the target's configuration (issues 12, 17): the state estimator and every online estimate on each drive
+    profiles = drives.eight_drives()
+    pipeline = Pipeline(profiles, 0.0)
+    require_every_estimate(pipeline)
+    for drive in pipeline.drives:
+        assert all(part is not None for part in per_step_estimates(drive.diagnosis).values())
+    without_voltage = [replace(p, frames=replace(p.frames, voltage=None)) if p.node_id == 3 else p for p in profiles]
+    with pytest.raises(SystemExit, match="z-axis-3 runs without state_estimator"):
+        require_every_estimate(Pipeline(without_voltage, 0.0))
+
+
+def test_the_pipeline_benchmark_names_the_cost_of_each_estimate_and_of_the_whole_diagnosis():
+    costs = component_us_per_step(drives.eight_drives()[0], 50, repeats=1)
+    assert set(costs) == {*per_step_estimates(Pipeline(drives.eight_drives()[:1], 0.0).drives[0].diagnosis),
+                          "diagnosis"}
+    assert all(us > 0 for us in costs.values())
 
 
 def test_an_unknown_benchmark_is_refused():
