@@ -103,3 +103,59 @@ def test_the_boundary_check_catches_what_it_must():
     assert boundary_crossings("import numpy as np\n", "dcdiag_daemon.core.model", compiled) == ["numpy"]
     assert boundary_crossings("from .profile import MotorParameters\nfrom ..errors import DataError\n",
                               "dcdiag_daemon.core.model", compiled) == []
+
+
+PLAIN_BUILD = """
+import importlib.machinery, sys
+
+PARENT = sys.argv.pop(1)  # the folder holding the package
+
+
+class SourceOnly:
+    '''The package's .py files, never the extensions beside them: the plain-Python build of the same tree.'''
+
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        if name.split(".")[0] != "dcdiag_daemon":
+            return None
+        for entry in path if path is not None else [PARENT]:
+            spec = importlib.machinery.FileFinder(
+                entry, (importlib.machinery.SourceFileLoader, importlib.machinery.SOURCE_SUFFIXES)).find_spec(name)
+            if spec is not None:
+                return spec
+        return None
+
+
+sys.meta_path.insert(0, SourceOnly)
+import dcdiag_daemon.pipeline
+assert dcdiag_daemon.pipeline.__file__.endswith(".py"), dcdiag_daemon.pipeline.__file__
+from dcdiag_daemon.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+"""``python -c PLAIN_BUILD PACKAGE_PARENT ARGS...``: the command line on the package's source alone."""
+
+
+def test_the_compiled_and_the_plain_build_give_identical_replays(tmp_path):
+    # Issue 12: the same report and, at every step, the same eq. 19 value, detector statistics and
+    # estimates (the trace's full-precision floats) from the compiled extensions as from their source:
+    # a fault per drive that the state estimator and the online estimates see (R, a jam, a speed gain).
+    if not extensions():
+        pytest.skip("plain Python: nothing compiled to compare with")
+    log = tmp_path / "faults.log"
+    subprocess.run([sys.executable, "-m", "dcdiag_daemon", "simulate", *(str(REPO / "drives" / f"{axis}.yaml")
+                    for axis in ("x-axis", "y-axis", "z-axis")), "--duration", "6", "--seed", "21",
+                    "--fault", "x-axis=resistance:x1.3@3s", "--fault", "y-axis=jam:8Nm@2s-2.5s",
+                    "--fault", "z-axis=speed-sensor:gain:x1.1@3s", "--output", str(log)],
+                   check=True, capture_output=True, timeout=300)
+    outputs = []
+    for build, command in (("compiled", [sys.executable, "-m", "dcdiag_daemon"]),
+                           ("plain", [sys.executable, "-c", PLAIN_BUILD, str(PACKAGE.parent)])):
+        trace = tmp_path / f"{build}.csv"
+        out = subprocess.run([*command, "replay", str(log), "--profiles", str(REPO / "drives"), "--trace", str(trace)],
+                             capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, f"{build}: {out.stderr}"
+        outputs.append((out.stdout, trace.read_text(encoding="utf-8")))
+    (compiled_report, compiled_trace), (plain_report, plain_trace) = outputs
+    assert "raised" in compiled_report
+    assert compiled_report == plain_report
+    assert compiled_trace.count("\n") > 3 * 5000 and compiled_trace == plain_trace
