@@ -43,12 +43,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntEnum
-from math import isfinite
 from typing import Final
 
 from .measuring import det_c_lower
-from .model import N_STATES, det_state_matrix
+from .model import N_STATES, StateMatrix
 from .profile import DriveProfile, MotorParameters
+from .sample import finite
 
 class Verdict(IntEnum):
     """What a step's inputs allow the criterion to say; see the module table."""
@@ -88,6 +88,7 @@ class Criterion:
     det_c: float
     omega_min: float
     gamma: float
+    state_matrix: StateMatrix  # of ``motor`` and ``step``: det A~_k per step
 
     @classmethod
     def from_profile(cls, profile: DriveProfile) -> "Criterion":
@@ -97,11 +98,12 @@ class Criterion:
             det_c=det_c_lower(profile.accuracy.as_tuple()),
             omega_min=profile.omega_min,
             gamma=profile.gamma,
+            state_matrix=StateMatrix(profile.motor, profile.step),
         )
 
     def verdict(self, w_measured: float, w_planned: float, w_planned_before: float | None = None) -> Verdict:
         """The verdict of one step (module table)."""
-        if not (isfinite(w_measured) and isfinite(w_planned)):
+        if not (finite(w_measured) and finite(w_planned)):
             return _INVALID
         omega_min = self.omega_min
         moving = abs(w_measured) >= omega_min
@@ -121,7 +123,7 @@ class Criterion:
         """(verdict, eq. 19 value det(A~_k)^n * det C) of one step."""
         verdict = self.verdict(w_measured, w_planned, w_planned_before)
         if verdict is _EVALUATED:
-            det_a = det_state_matrix(self.motor, self.step, w_measured, w_planned)
+            det_a = self.state_matrix.det(w_measured, w_planned)
             return verdict, det_a**N_STATES * self.det_c
         if verdict is _STALLED:
             return verdict, _MINUS_INF

@@ -23,12 +23,12 @@ motion must not clear just because the drive came to rest.
 from __future__ import annotations
 
 import math
-from math import fsum, isfinite, sqrt
+from math import fsum, sqrt
 from typing import Final
 
 from ..decision import FaultKind, Judgement
 from ..profile import DriveProfile
-from ..sample import Sample
+from ..sample import Sample, finite
 from . import Detector
 
 WINDOW: Final = 100  # steps over which the angle and the integrated speed are compared
@@ -75,7 +75,7 @@ class ConsistencyDetector(Detector):
 
     def judge(self, sample: Sample) -> Judgement:
         w, phi = sample.speed, sample.position
-        if not (isfinite(w) and isfinite(phi)):
+        if not (finite(w) and finite(phi)):
             self.reset()
             return INVALID
         angles, increments, squares = self._angles, self._increments, self._squares

@@ -23,7 +23,7 @@ from typing import Final
 from ..decision import FaultKind, Judgement
 from ..estimator import StateEstimator
 from ..profile import DriveProfile
-from ..sample import Sample
+from ..sample import Sample, finite
 from . import Detector
 
 WINDOW: Final = 50  # steps whose squared innovations are summed
@@ -56,7 +56,7 @@ class ResidualDetector(Detector):
     def judge(self, sample: Sample) -> Judgement:
         e = self._estimator
         step = e.nu_current * e.nu_current + e.nu_speed * e.nu_speed + e.nu_position * e.nu_position
-        if not (e.valid and math.isfinite(step)):  # a channel missing this step: the window starts afresh
+        if not (e.valid and finite(step)):  # a channel missing this step: the window starts afresh
             self.reset()
             return UNESTIMATED
         ring, slot = self._ring, self._next
