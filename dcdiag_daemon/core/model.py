@@ -22,13 +22,27 @@ def load_torque_from_plan(p: MotorParameters, step: float, w_measured: float, w_
 
 
 def det_state_matrix(p: MotorParameters, step: float, w_measured: float, w_planned: float) -> float:
-    """det A~_k in closed form, scalar.
+    """det A~_k in closed form, scalar (``StateMatrix``)."""
+    return StateMatrix(p, step).det(w_measured, w_planned)
+
+
+class StateMatrix:
+    """det A~_k of one drive, per step: its terms that do not depend on the step's speeds, taken once.
 
     The third column of A~_k is [0, 0, 1], so det A~_k is the 2x2 minor of
     current and speed.  Substituting M_H(k) of eq. 23 into A~22:
         A~22 = 2 - T*kfr/J - omega*(k+1)/omega^(k)
         det A~_k = (1 - T*R/L) * A~22 + T^2*kE*kM/(L*J)
+    Taken apart as the expression evaluates (left to right), to the same last bit; and compiled, a
+    drive's parameters are read once here, not through the interpreter at every step
+    (``MotorParameters`` is a plain-Python dataclass).
     """
-    t = step
-    a22 = 2.0 - t * p.kfr / p.J - w_planned / w_measured
-    return (1.0 - t * p.R / p.L) * a22 + t * t * p.kE * p.kM / (p.L * p.J)
+
+    def __init__(self, p: MotorParameters, step: float):
+        t = step
+        self._speed_term = 2.0 - t * p.kfr / p.J  # A~22 but for the speeds' ratio
+        self._current_term = 1.0 - t * p.R / p.L
+        self._coupling = t * t * p.kE * p.kM / (p.L * p.J)
+
+    def det(self, w_measured: float, w_planned: float) -> float:
+        return self._current_term * (self._speed_term - w_planned / w_measured) + self._coupling
