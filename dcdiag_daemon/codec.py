@@ -20,7 +20,7 @@ from typing import Any, Final
 
 import cantools
 
-from .core.profile import DriveProfile
+from .core.profile import SYNC_COUNTER_MAX, DriveProfile
 from .errors import DataError, ProfileError
 
 SYNC_ID = 0x080  # CANopen SYNC
@@ -34,6 +34,11 @@ Payload = bytes | bytearray  # python-can's Message.data is a bytearray, a log r
 
 SHIPPED_DRIVES = Path(__file__).parent / "drives"
 SHIPPED_DBC = SHIPPED_DRIVES / "dcdiag.dbc"
+
+
+def sync_data(step: int) -> bytes:
+    """The data of step ``step``'s SYNC (from 0): its CiA 301 counter, 1 .. 240 and round again."""
+    return bytes((step % SYNC_COUNTER_MAX + 1,))
 
 
 def route_key(can_id: int, is_extended: bool) -> int:

@@ -109,7 +109,8 @@ class Daemon:
         self._retry = 0
         self._next_open = now
         self._ready = False
-        self._heard_until = now
+        self._heard_until = now  # the bus is known quiet up to here, on the frames' clock
+        self._quiet_from, self._quiet_for = now, 0.0  # since the latest frame (or the bus up), waited in vain
         self._next_sample = now
         self._next_summary = now + options.summary_interval
 
@@ -131,6 +132,7 @@ class Daemon:
             self._close()
 
     def _receive(self) -> None:
+        waited_from = self.clock()
         try:
             msg = self.bus.recv(timeout=POLL)
         except can.CanOperationError as err:
@@ -141,8 +143,13 @@ class Daemon:
         now = self.clock()
         log_clock = self.log_clock
         if msg is None:
-            # the queue is drained: the bus is quiet up to now
-            self._heard_until = max(self._heard_until, now + log_clock.offset)
+            # The queue stayed empty while we waited: the bus was quiet for that long after the last
+            # frame, and only for that long.  Not "up to now": frames stamped behind our clock (a
+            # sender late on its schedule, an adapter's batches) would look like silence, and a wait
+            # that overran its timeout (this process descheduled on a loaded CPU) proves nothing
+            # beyond it: the frames sent meanwhile are in the queue, not missing.
+            self._quiet_for += min(now - waited_from, POLL)
+            self._heard_until = max(self._heard_until, self._quiet_from + self._quiet_for)
             if not log_clock.holding:
                 log_clock.advance(self._heard_until)
             return
@@ -151,9 +158,13 @@ class Daemon:
         # The frames' stamps moved onto the daemon's clock by the wall clock's offset from it, kept
         # as it is but for a step: a steady offset keeps the frames' own spacing.  The frames stamped
         # before a step and read after it (a backlog) keep the offset before it: each frame takes
-        # the one that puts it nearer its reading, as no frame comes from the future.
-        offset = now - self.wall()
-        if abs(offset - self._wall_offset) > WALL_STEP:
+        # the one that puts it nearer its reading, as no frame comes from the future.  The offset is
+        # read between two readings of our clock: a thread preempted between them (a loaded CPU)
+        # would see a step that is not one, so a reading that took long says nothing.
+        wall = self.wall()
+        read = self.clock() - now
+        offset = now + read / 2 - wall
+        if abs(offset - self._wall_offset) > WALL_STEP and read < WALL_STEP / 2:
             self._offset_before, self._wall_offset = self._wall_offset, offset
         t = msg.timestamp + self._wall_offset
         before = msg.timestamp + self._offset_before
@@ -170,6 +181,11 @@ class Daemon:
     def _frame(self, t: float, msg: can.Message, now: float) -> None:
         if t > self._heard_until:
             self._heard_until = t
+        if t > self._quiet_from:
+            # the quiet counts from the latest frame's time, not from a quiet already counted: a sender
+            # behind its schedule leaves gaps that, added up, would run ahead of its frames
+            self._quiet_from = t
+        self._quiet_for = 0.0
         self.engine.on_frame(t, msg.arbitration_id, msg.data, msg.is_extended_id,
                              msg.is_remote_frame, msg.is_error_frame, now)
 
@@ -248,6 +264,8 @@ class Daemon:
     def _bus_up(self, now: float) -> None:
         was = self.engine.status.bus_state
         self.engine.bus_up(now)
+        # silence counts from here: the time the bus was down or gone was no drive's
+        self._quiet_from, self._quiet_for = max(self._heard_until, now + self.log_clock.offset), 0.0
         if was in ("down", "gone"):
             self.engine.line(now, 5, f"BUS {self.engine.status.bus} up")
         elif was == "opening":

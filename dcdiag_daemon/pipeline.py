@@ -87,7 +87,8 @@ class Pipeline:
                resolution: dict[str, float]) -> Drive:
         layout = profile.frames
         assert layout is not None  # FrameDecoder refused it
-        return Drive(profile, StepAssembler(layout.roles(), profile.step, layout.sync),
+        return Drive(profile, StepAssembler(layout.roles(), profile.step, layout.sync, layout.tolerance,
+                                            layout.sync_counter),
                      DriveDiagnosis(profile, start_time, startup_grace=startup_grace,
                                     resolution=Resolution(*(resolution.get(role, 0.0) for role in RESOLVED))))
 
@@ -116,8 +117,9 @@ class Pipeline:
                 if is_remote:
                     self.counts.remote += 1
                 else:
+                    counter = data[0] if len(data) == 1 else 0  # CiA 301: a SYNC is empty or its counter
                     for assembler in self._sync_assemblers:
-                        assembler.on_sync(timestamp)
+                        assembler.on_sync(timestamp, counter)
             else:
                 self.counts.unknown += 1
             return []

@@ -26,6 +26,7 @@ from .core.profile import (
     FrameLayout,
     Limits,
     MotorParameters,
+    SYNC_COUNTER_MAX,
     SignalRef,
     Tolerances,
 )
@@ -199,7 +200,14 @@ def _frames(s: _Section, node_id: int, profile_path: Path) -> FrameLayout:
         voltage=_signal(s, "voltage", required=False),
         sync=sync,
         timeout=s.quantity("timeout", "time", default=0.05),
+        tolerance=None if s.raw("tolerance", None) is None else s.quantity("tolerance", "time", strict=False),
+        sync_counter=s.integer("sync_counter", 2, SYNC_COUNTER_MAX, default=SYNC_COUNTER_MAX),
     )
+    if "sync_counter" in s.data and not sync:
+        raise s.error("sync_counter", "is the SYNC frame's counter: give it with sync: true, or leave it out")
+    if layout.tolerance is not None and layout.tolerance >= layout.timeout:
+        raise s.error("tolerance", f"expected a time below frames.timeout ({layout.timeout * 1e3:g} ms): a step "
+                      f"later than that is silence, not late; got {_shown(s.data['tolerance'])}")
     s.finish()
     return layout
 

@@ -2,8 +2,9 @@
 
 Shared by ``simulate`` (to a bus in real time, or to a log file as fast as
 possible), the demo and the tests.  Each step k of every drive becomes, in
-order, a SYNC frame (when the layouts use one) and the drive's frames, all
-stamped t0 + k*T.
+order, a SYNC frame (when the layouts use one; with the CiA 301 counter, so
+that lost steps are told from late ones) and the drive's frames, all stamped
+t0 + k*T.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .codec import SYNC_ID, load_dbc
+from .codec import SYNC_ID, load_dbc, sync_data
 from .core.faults import Fault
 from .core.profile import DriveProfile
 from .core.simulator import DriveSimulator
@@ -127,7 +128,7 @@ class FrameSource:
             t = self.t0 + (self.steps_done + k) * self.step
             n = 0
             if self.sync:
-                out.append((t, SYNC_ID, b"", False))
+                out.append((t, SYNC_ID, sync_data(self.steps_done + k), False))
                 n += 1
             for steps in per_drive:
                 for can_id, data, extended in steps[k]:

@@ -227,3 +227,36 @@ def test_bus_off_raises_the_bus_fault_and_frames_flowing_again_clear_it():
     assert [(a["DriveId"], str(a["Fault"]), a["ErrorCode"]) for a in alarms] == [
         (0, "cleared", 0), (0, "bus", 0xFF05), (0, "cleared", 0)]  # the start's reset first
     assert any(line.startswith("RAISE bus test bus: bus-off") for line in lines)
+
+
+def test_a_thread_preempted_while_it_reads_the_wall_clock_sees_no_step_of_it():
+    # on a loaded CPU the loop may lose the processor between reading its clock and the wall clock:
+    # the wall then reads 150 ms "ahead", which is no step of it.  The frames were sent ahead of
+    # their stamps (a backlog played faster than real time): every step keeps its frames' time
+    clock = Clock()
+    reads = [0]
+
+    def preempted_wall():
+        reads[0] += 1
+        if reads[0] == 120:
+            clock.t += 0.15  # the thread was off the CPU for 150 ms, just before this read
+        return clock.t
+
+    class AheadBus(ScriptedBus):
+        def recv(self, timeout=None):
+            if self.script:
+                self.clock.t += 1e-5  # 10 us a frame: far quicker than their stamps' 1 kHz
+                return self.script.pop(0)
+            return super().recv(timeout)
+
+    ref = [None]
+    bus = AheadBus(steps(1000.5, 200, 100.0, 100.0), clock, ref)
+    pipeline = Pipeline(load_profiles([DRIVES / "x-axis.yaml"]), clock())
+    pipeline.drives[0].samples = []
+    daemon = Daemon(lambda ids: bus, pipeline, "test", None, DaemonOptions(node_id=0x7E), clock=clock,
+                    wall=preempted_wall)
+    ref[0] = daemon
+    daemon.run()
+    times = [s.time for s in pipeline.drives[0].samples]
+    assert reads[0] > 120 and len(times) == 200
+    assert max(abs(t - (1000.5 + k * 1e-3)) for k, t in enumerate(times)) < 1e-9

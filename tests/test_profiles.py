@@ -104,6 +104,32 @@ def test_frames_section(tmp_path):
         load_profile(write(tmp_path, GOOD + textwrap.dedent(frames).replace("layout.dbc", "nope.dbc")))
 
 
+@pytest.mark.parametrize("extra, expected", [
+    ("tolerance: 3 ms\n  sync: true\n  sync_counter: 16", None),
+    ("tolerance: 50 ms", r"frames.tolerance: expected a time below frames.timeout \(50 ms\): a step later than "
+                         r"that is silence, not late; got '50 ms'"),
+    ("tolerance: -1 ms", r"frames.tolerance: expected a time >= 0"),
+    ("sync: true\n  sync_counter: 241", r"frames.sync_counter: expected a whole number from 2 to 240, got 241"),
+    ("sync_counter: 16", r"frames.sync_counter: is the SYNC frame's counter: give it with sync: true"),
+])
+def test_frames_tolerance_and_sync_counter(tmp_path, extra, expected):
+    (tmp_path / "layout.dbc").write_text((DRIVES / "dcdiag.dbc").read_text())
+    frames = ("frames:\n  dbc: layout.dbc\n  current: TPDO2.CurrentActual\n  speed: TPDO1.VelocityActual\n"
+              "  position: TPDO1.PositionActual\n  planned_speed: TPDO2.VelocityDemand\n  " + extra + "\n")
+    path = write(tmp_path, GOOD + frames)
+    if expected is None:
+        p = load_profile(path)
+        assert (p.frames.tolerance, p.frames.sync_counter) == (3e-3, 16)
+    else:
+        with pytest.raises(ProfileError, match=expected):
+            load_profile(path)
+    if expected is None:
+        # absent, they are half a step (StepAssembler's) and CiA 301's largest overflow value
+        p = load_profile(write(tmp_path, GOOD + frames.replace("  tolerance: 3 ms\n", "").replace(
+            "  sync_counter: 16\n", "")))
+        assert (p.frames.tolerance, p.frames.sync_counter) == (None, 240)
+
+
 def test_duplicate_node_ids_across_files(tmp_path):
     write(tmp_path, GOOD, "a.yaml")
     write(tmp_path, GOOD.replace("name: test", "name: other"), "b.yaml")

@@ -26,7 +26,7 @@ from rich.console import Console
 from ..alarms import BUS_DRIVE_ID, DEFAULT_MAX_RATE, DEFAULT_REPEAT_INTERVAL
 from .. import __version__, compiled
 from ..bus import BusSettings, add_bus_arguments, link_is_up, open_bus, settings_from_args
-from ..codec import DEFAULT_NODE_ID, SHIPPED_DRIVES, SYNC_ID
+from ..codec import DEFAULT_NODE_ID, SHIPPED_DRIVES, SYNC_ID, sync_data
 from ..core.decision import FaultKind, Transition
 from ..core.diagnosis import FaultEvent
 from ..core.faults import Fault
@@ -495,7 +495,7 @@ class DemoMachine:
             if delay > 0 and stop.wait(delay):
                 break
             if sync:
-                bus.send(can.Message(timestamp=t, arbitration_id=SYNC_ID, data=b"", is_extended_id=False))
+                bus.send(can.Message(timestamp=t, arbitration_id=SYNC_ID, data=sync_data(k), is_extended_id=False))
             for index, loop in enumerate(self.loops):
                 if k and k % len(loop) == 0 and index == self.seamed_axis:
                     continue  # the seam: one step unsent, so that no step is judged across it

@@ -2,8 +2,9 @@
 
 A drive's measurements arrive in several frames, separately, late, twice or
 not at all.  With a SYNC frame on the bus (CANopen), each SYNC opens a step
-and the step is complete once every role has arrived after it; without one,
-a step is complete once every role has arrived within half a step of the
+and the step is complete once every role has arrived after it, in the
+frames' order (their stamps may jitter across the SYNC's); without one, a
+step is complete once every role has arrived within the tolerance of the
 first.  A step is emitted the moment it is complete, so the frame that
 completes it is the frame that judges it.  Anything else is counted: a role
 seen again in an open step (duplicate; the later value is kept, since the
@@ -14,6 +15,20 @@ A frame hands over its share of a step at once (``on_part``, with a ``Part``
 made once per frame id); ``on_value`` hands over one role.  The open step is
 a fixed list of values in the order of ``Sample``'s fields and a bit per
 role that has arrived, so that nothing is allocated per frame.
+
+Which steps follow each other (``Sample.continuous``: whatever looks across
+steps starts afresh where one was lost) is told from the SYNC counter where
+the SYNC carries one (CiA 301: one byte, 1 .. the producer's overflow value,
+then 1 again): the counter's advance is the number of steps, however late or
+early each SYNC was stamped; the stamps only decide how many turns of the
+counter a long silence took.  A SYNC without a counter is the next step when
+it is stamped within the profile's tolerance of its schedule; later, the
+steps its lateness spans were lost.  A step's time is that schedule, the
+step clock: step n at origin + n * T, the origin the mean of the SYNCs'
+stamps less their steps' n * T (the last ``_CLOCK_STEPS`` of them), so that a
+step's time, and that of a fault raised on it, does not jitter with the
+gateway's receive stamps.  Without a SYNC a step's time is its first frame's
+stamp, and a step more than T + tolerance after the last breaks continuity.
 """
 
 from __future__ import annotations
@@ -25,7 +40,7 @@ from typing import NamedTuple
 
 from .sample import ROLES, Sample
 
-_GAP_STEPS = 1.5  # a step later than this many step times after the last breaks continuity
+_CLOCK_STEPS = 256  # SYNC stamps the step clock averages: their jitter shrinks by about sqrt(2 * 256)
 _SLOT = {role: slot for slot, role in enumerate(ROLES)}
 
 
@@ -37,21 +52,32 @@ class Part(NamedTuple):
 
 
 class StepAssembler:
-    def __init__(self, roles: Iterable[str], step: float, sync: bool):
+    def __init__(self, roles: Iterable[str], step: float, sync: bool, tolerance: float | None = None,
+                 sync_counter: int = 240):
+        """``tolerance``: how far a step's stamp may stray from its schedule (None: half a step);
+        ``sync_counter``: the SYNC counter's overflow value, where it wraps to 1."""
         self.roles = tuple(roles)
         self.step = step
         self.sync = sync
+        self.tolerance = step / 2 if tolerance is None else tolerance
+        self.sync_counter = sync_counter
         self._complete = self.part(self.roles).mask
-        self._half_step = step / 2
-        self._gap = _GAP_STEPS * step
+        self._gap = step + self.tolerance
         self._values = [math.nan] * len(ROLES)  # by slot; a role the layout lacks (voltage) stays nan
         self._arrived = 0  # bits of the roles of the open step that have arrived
         self._opened = math.nan  # when the open step began; nan = no step open
         self._emitted = False  # the open (SYNC) step was already emitted
-        self._last_time = -math.inf
+        self._last_time = -math.inf  # without SYNC: the time of the last step emitted
+        # with SYNC: the step clock and the steps' numbers on it
+        self._origin = math.nan  # step n is at origin + n * step; nan: no SYNC since the start or a reset
+        self._averaged = 0  # SYNC stamps averaged into the origin since it was last anchored
+        self._number = 0  # the open step's
+        self._last_number = -2  # the last step emitted's; the next one is continuous
+        self._counter = 0  # the last SYNC's counter; 0: it carried none
         self.duplicates = 0
         self.incomplete = 0
         self.unsynchronised = 0
+        self.lost = 0  # steps whose SYNC never came, as the counter or the stamps say
 
     def part(self, roles: Sequence[str], indices: Sequence[int] | None = None) -> Part:
         """A frame's share of a step: ``roles``, found at ``indices`` (default 0, 1, ...) of its values."""
@@ -66,13 +92,47 @@ class StepAssembler:
         self._opened = math.nan
         self._emitted = False
         self._last_time = -math.inf
+        self._origin = math.nan
+        self._number = 0
+        self._last_number = -2
+        self._counter = 0
 
-    def on_sync(self, timestamp: float) -> None:
-        """A SYNC frame: close the open step, open the next."""
+    def on_sync(self, timestamp: float, counter: int = 0) -> None:
+        """A SYNC frame, with the CiA 301 counter it carries (0: none): close the open step, open the next."""
+        if not 1 <= counter <= self.sync_counter:
+            counter = 0  # none, or not one this profile's counter can be: the stamps tell the steps
+        step = self.step
+        origin = self._origin
+        if isnan(origin):
+            steps, anchor = 0, True
+        else:
+            elapsed = timestamp - (origin + self._number * step)  # since the previous step, on the step clock
+            if counter and self._counter:
+                wrap = self.sync_counter
+                advance = (counter - self._counter) % wrap
+                # that many steps, or whole turns of the counter more: the time that passed says how many
+                steps = advance + wrap * max(0, round((elapsed / step - advance) / wrap))
+                if steps == 0:
+                    return  # the same SYNC again (a log's duplicate): its step goes on
+                anchor = 2 * elapsed > wrap * step  # so long a silence that the turns were a guess
+            elif elapsed - step <= self.tolerance:
+                steps, anchor = 1, False
+            else:
+                steps, anchor = max(2, round(elapsed / step)), True  # a guess: the clock starts afresh
+            self.lost += steps - 1
         if not isnan(self._opened) and not self._emitted:
             self.incomplete += 1
+        self._counter = counter
+        number = self._number = self._number + steps
+        if anchor:
+            origin = timestamp - number * step
+            self._averaged = 1
+        else:
+            averaged = self._averaged = min(self._averaged + 1, _CLOCK_STEPS)
+            origin += (timestamp - (origin + number * step)) / averaged
+        self._origin = origin
         self._arrived = 0
-        self._opened = timestamp
+        self._opened = origin + number * step
         self._emitted = False
 
     def on_value(self, role: str, value: float, timestamp: float) -> Sample | None:
@@ -96,7 +156,7 @@ class StepAssembler:
             self.duplicates += (self._arrived & mask).bit_count()
         elif isnan(self._opened):
             self._opened = timestamp
-        elif timestamp - self._opened > self._half_step:
+        elif timestamp - self._opened > self.tolerance:
             # the open step is stale: its missing roles are not coming
             self.incomplete += 1
             self._arrived = 0
@@ -113,11 +173,13 @@ class StepAssembler:
 
     def _emit(self) -> Sample:
         time, values = self._opened, self._values
-        sample = Sample(time, values[0], values[1], values[2], values[3], values[4], time - self._last_time <= self._gap)
-        self._last_time = time
         if self.sync:
+            continuous = self._number == self._last_number + 1
+            self._last_number = self._number
             self._emitted = True
         else:
+            continuous = time - self._last_time <= self._gap
+            self._last_time = time
             self._arrived = 0
             self._opened = math.nan
-        return sample
+        return Sample(time, values[0], values[1], values[2], values[3], values[4], continuous)

@@ -77,6 +77,9 @@ class SignalRef:
         return f"{self.message}.{self.signal}"
 
 
+SYNC_COUNTER_MAX = 240  # CiA 301 0x1019: a SYNC counter's overflow value is 2 to 240
+
+
 @dataclass(frozen=True)
 class FrameLayout:
     """Where a drive's measurements travel on the bus, by the names of a DBC file.
@@ -85,6 +88,13 @@ class FrameLayout:
     defined once at their base COB-ID (0x180, 0x280) and each node adds its
     node id.  ``voltage`` is optional; ``sync`` says that a SYNC frame marks
     the step boundary.
+
+    ``tolerance``: how far from its schedule a step's stamp may be (a loaded
+    gateway's receive jitter, an adapter's batches) and still be the next
+    step rather than a step after lost ones; None is half a step.  Where the
+    SYNC carries the CiA 301 counter it tells lost steps exactly, and
+    ``sync_counter`` is where that counter wraps (the SYNC producer's 0x1019,
+    the counter running 1 .. sync_counter).
     """
 
     dbc: str
@@ -96,6 +106,8 @@ class FrameLayout:
     voltage: SignalRef | None
     sync: bool
     timeout: float
+    tolerance: float | None = None
+    sync_counter: int = SYNC_COUNTER_MAX
 
     def roles(self) -> dict[str, SignalRef]:
         """Role name -> signal, for the roles this layout carries."""

@@ -24,8 +24,8 @@ class Sample:
     ``__init__`` or a named tuple's ``__new__`` stays interpreted.
 
     ``voltage`` is nan where the layout carries none.  ``continuous`` is False
-    when the step does not follow the previous one within 1.5 steps: whatever
-    looks across steps must start afresh.
+    when the step is not the one after the previous (steps were lost between,
+    core/assembly.py): whatever looks across steps must start afresh.
     """
 
     def __init__(self, time: float, current: float, speed: float, position: float, planned_speed: float,
