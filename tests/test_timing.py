@@ -28,6 +28,7 @@ from dcdiag_daemon.profiles import load_profiles
 from dcdiag_daemon.simulated_frames import FrameSource, SimulatedDrive
 
 from .conftest import DRIVES
+from .test_daemon import Clock, ScriptedBus
 
 T = 1e-3  # the x-axis profile's step
 START = 1000.0  # the test clock's time when the daemon starts
@@ -35,15 +36,7 @@ JITTER = 2e-3  # +- s on every stamp
 BATCH = 10e-3  # s: the longest an adapter holds frames before it hands them over
 
 
-class Clock:
-    def __init__(self, t: float):
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
-
-
-class GatewayBus:
+class GatewayBus(ScriptedBus):
     """A bus that hands over ``(arrival, message)`` at their arrival on the test's clock; then stops the daemon.
 
     An empty ``recv`` waits until the next arrival or its timeout, whichever is first; ``starved``:
@@ -52,9 +45,8 @@ class GatewayBus:
     """
 
     def __init__(self, deliveries, clock: Clock, daemon_ref: list, starved: bool = False):
+        super().__init__([], clock, daemon_ref)
         self.queue = list(reversed(deliveries))
-        self.clock = clock
-        self.daemon_ref = daemon_ref
         self.starved = starved
         self.overran = 0
 
@@ -75,19 +67,11 @@ class GatewayBus:
             self.clock.t += timeout
         return None
 
-    def send(self, msg, timeout=None):
-        pass
-
-    def set_filters(self, filters):
-        pass
-
-    def shutdown(self):
-        pass
-
 
 def run(profile, deliveries, starved=False):
     """The daemon on ``deliveries``: [(kind, transition, time)] of every fault event, in order, and the daemon."""
-    clock = Clock(START)
+    clock = Clock()
+    clock.t = START
     ref = [None]
     events = []
     buses = []
