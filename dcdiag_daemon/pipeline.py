@@ -88,7 +88,7 @@ class Pipeline:
         layout = profile.frames
         assert layout is not None  # FrameDecoder refused it
         return Drive(profile, StepAssembler(layout.roles(), profile.step, layout.sync, layout.tolerance,
-                                            layout.sync_counter),
+                                            layout.sync_counter, layout.timeout),
                      DriveDiagnosis(profile, start_time, startup_grace=startup_grace,
                                     resolution=Resolution(*(resolution.get(role, 0.0) for role in RESOLVED))))
 

@@ -141,6 +141,14 @@ def test_a_silence_longer_than_the_counters_turn_counts_its_turns_by_the_stamps(
     assert a.lost == 499
 
 
+def test_a_sync_later_than_the_timeout_follows_a_pause_whatever_its_counter():
+    a = StepAssembler(ROLES, T, sync=True, timeout=0.05)
+    # counters 1, 2, 3, but the third 90 ms after the second: the producer paused, and the steps
+    # around the pause are not T apart; the clock starts afresh there, with the next step continuous
+    got = steps_of(a, [(0.0, 1), (0.001, 2), (0.091, 3), (0.092, 4)])
+    assert got == [(False, 0.0), (True, 0.001), (False, 0.091), (True, 0.092)] and a.lost == 0
+
+
 def test_a_repeated_sync_is_the_same_step():
     a = StepAssembler(ROLES, T, sync=True)
     a.on_sync(0.0, 4)

@@ -21,7 +21,9 @@ steps starts afresh where one was lost) is told from the SYNC counter where
 the SYNC carries one (CiA 301: one byte, 1 .. the producer's overflow value,
 then 1 again): the counter's advance is the number of steps, however late or
 early each SYNC was stamped; the stamps only decide how many turns of the
-counter a long silence took.  A SYNC without a counter is the next step when
+counter a long silence took, and a SYNC later than the silence timeout
+after its schedule follows a pause of its producer (its step is not T after
+the last).  A SYNC without a counter is the next step when
 it is stamped within the profile's tolerance of its schedule; later, the
 steps its lateness spans were lost.  A step's time is that schedule, the
 step clock: step n at origin + n * T, the origin the mean of the SYNCs'
@@ -53,14 +55,17 @@ class Part(NamedTuple):
 
 class StepAssembler:
     def __init__(self, roles: Iterable[str], step: float, sync: bool, tolerance: float | None = None,
-                 sync_counter: int = 240):
+                 sync_counter: int = 240, timeout: float = math.inf):
         """``tolerance``: how far a step's stamp may stray from its schedule (None: half a step);
-        ``sync_counter``: the SYNC counter's overflow value, where it wraps to 1."""
+        ``sync_counter``: the SYNC counter's overflow value, where it wraps to 1; ``timeout``: the
+        profile's silence ("no data") timeout: a SYNC later than that after its schedule follows a
+        pause of the SYNC producer, whatever its counter says, and its step is not T after the last."""
         self.roles = tuple(roles)
         self.step = step
         self.sync = sync
         self.tolerance = step / 2 if tolerance is None else tolerance
         self.sync_counter = sync_counter
+        self.timeout = timeout
         self._complete = self.part(self.roles).mask
         self._gap = step + self.tolerance
         self._values = [math.nan] * len(ROLES)  # by slot; a role the layout lacks (voltage) stays nan
@@ -74,6 +79,7 @@ class StepAssembler:
         self._number = 0  # the open step's
         self._last_number = -2  # the last step emitted's; the next one is continuous
         self._counter = 0  # the last SYNC's counter; 0: it carried none
+        self._anchored = False  # the open step's SYNC started the step clock afresh: no step is before it
         self.duplicates = 0
         self.incomplete = 0
         self.unsynchronised = 0
@@ -114,7 +120,8 @@ class StepAssembler:
                 steps = advance + wrap * max(0, round((elapsed / step - advance) / wrap))
                 if steps == 0:
                     return  # the same SYNC again (a log's duplicate): its step goes on
-                anchor = 2 * elapsed > wrap * step  # so long a silence that the turns were a guess
+                # so long a silence that the turns were a guess, or a pause of the producer
+                anchor = 2 * elapsed > wrap * step or elapsed - steps * step > self.timeout
             elif elapsed - step <= self.tolerance:
                 steps, anchor = 1, False
             else:
@@ -131,6 +138,7 @@ class StepAssembler:
             averaged = self._averaged = min(self._averaged + 1, _CLOCK_STEPS)
             origin += (timestamp - (origin + number * step)) / averaged
         self._origin = origin
+        self._anchored = anchor
         self._arrived = 0
         self._opened = origin + number * step
         self._emitted = False
@@ -174,7 +182,7 @@ class StepAssembler:
     def _emit(self) -> Sample:
         time, values = self._opened, self._values
         if self.sync:
-            continuous = self._number == self._last_number + 1
+            continuous = self._number == self._last_number + 1 and not self._anchored
             self._last_number = self._number
             self._emitted = True
         else:

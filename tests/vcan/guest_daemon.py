@@ -309,6 +309,7 @@ def run_phases() -> None:
 D1: Daemon | None = None
 D2: Daemon | None = None
 ALARMS: Dump | None = None
+HEARTBEATS: Dump | None = None
 DRIVE = r"x-axis \(node 1\)"
 
 
@@ -377,7 +378,7 @@ def settle(d: Daemon, tag: str) -> list[dict]:
 
 @phase
 def start():
-    global D1, ALARMS
+    global D1, ALARMS, HEARTBEATS
     # socket queues for a whole log; a per-CPU backlog of them too (vcan hands each frame to
     # netif_rx, whose queue holds netdev_max_backlog = 1000 before it drops)
     out = {"sysctl": sh("sysctl", "-w", f"net.core.rmem_default={RMEM}", f"net.core.rmem_max={RMEM}",
@@ -385,6 +386,7 @@ def start():
            "link": sh("ip", "-details", "link", "show", CHANNEL),
            "qdisc": sh("tc", "qdisc", "show", "dev", CHANNEL)["stdout"].strip()}
     ALARMS = Dump("alarms.log", "any,0FE:7FF")
+    HEARTBEATS = Dump("heartbeats.log", "any,77E:7FF")  # the daemon's CiA 301 heartbeat (node 0x7E)
     D1 = Daemon("d1", PROFILES)
     opened = D1.wait_line(r"BUS vcan0 \(socketcan\) open; judging 2 drives", 0, 150)
     out["opened"] = opened
@@ -544,6 +546,8 @@ if __name__ == "__main__":
                 REPORT["daemons"][d.name] = d.dump()
         if ALARMS is not None:
             REPORT["alarms_dump"] = ALARMS.stop()
+        if HEARTBEATS is not None:
+            REPORT["heartbeats_dump"] = HEARTBEATS.stop()
         REPORT["plays"] = PLAYS
         REPORT["total_seconds"] = round(now() - T0, 2)
         with open(os.path.join(OUT, "report.json"), "w") as f:

@@ -64,6 +64,7 @@ SHIPPED = REPO / "drives"
 DBC = SHIPPED / "dcdiag.dbc"  # the alarm frames are decoded with the shipped DBC
 DAEMON = Path(sys.executable).parent / "dcdiag-daemon"
 ALARM_ID = 0x0FE
+HEARTBEAT_ID = 0x77E  # CiA 301: 0x700 + the daemon's node id 0x7E
 DRIVE_IDS = {0x080, 0x181, 0x281}  # SYNC, TPDO1 and TPDO2 of node 1
 MARKER_ID = 0x7FE  # guest_daemon's: a capture is ready once candump has recorded one
 MAX_ALARM_RATE = 20  # the daemon's default --max-alarm-rate
@@ -190,17 +191,18 @@ def expected_transitions(report: dict) -> list[tuple[str, str]]:
     return [(action, kind) for _t, action, kind in sorted(events)]
 
 
-def decode_alarms(text: str) -> list[dict]:
+def decode_alarms(text: str, can_id: int = ALARM_ID, name: str = "DcdiagAlarm") -> list[dict]:
+    """The frames of a candump -L capture of ``can_id`` alone, decoded by the shipped DBC's ``name``."""
     import cantools
 
     db = cantools.database.load_file(str(DBC))
-    message = db.get_message_by_frame_id(ALARM_ID)
-    assert message.name == "DcdiagAlarm"
-    alarms = []
-    for ts, iface, can_id, data in parse_log(text):
-        assert can_id == ALARM_ID and iface == "vcan0", (ts, iface, can_id, data)
-        alarms.append({"t": ts, **message.decode(bytes.fromhex(data), decode_choices=False)})
-    return alarms
+    message = db.get_message_by_frame_id(can_id)
+    assert message.name == name
+    frames = []
+    for ts, iface, frame_id, data in parse_log(text):
+        assert frame_id == can_id and iface == "vcan0", (ts, iface, frame_id, data)
+        frames.append({"t": ts, **message.decode(bytes.fromhex(data), decode_choices=False)})
+    return frames
 
 
 # -- the run ------------------------------------------------------------------
@@ -241,6 +243,7 @@ def run(vcan_runner, tmp_path_factory):
     report = json.loads(report_path.read_text())
     report["_out"], report["_seconds"], report["_simulated"] = out, seconds, simulated
     report["_alarms"] = decode_alarms((out / "alarms.log").read_text())
+    report["_heartbeats"] = decode_alarms((out / "heartbeats.log").read_text(), HEARTBEAT_ID, "DcdiagHeartbeat")
     references, report["_references"] = {}, {}
     for play in report["plays"]:
         args = report["daemons"][play["daemon"]]["args"]
@@ -333,6 +336,22 @@ def test_daemon_starts_as_a_user_would(run):
     assert start["opened"], d1["lines"]
     assert d1["lines"][0][1] == "<6>BUS vcan0 (socketcan) open; judging 2 drives"
     assert start["first_snap"]["bus_state"] == "up"
+
+
+def test_the_heartbeat_is_on_the_bus_while_d1_runs_and_never_listen_only(run):
+    """CiA 301: a boot-up (0) once d1 has opened vcan0, then operational (5) on its 1 s period, no
+    boot-up again when the deleted link is re-opened (no restart), nothing from d2 (listen-only)."""
+    beats = run["_heartbeats"]
+    opened = phase(run, "start")["opened"]
+    assert beats and beats[0]["NmtState"] == 0 and abs(beats[0]["t"] - opened[0]) < 2, (beats[:2], opened)
+    assert {b["NmtState"] for b in beats[1:]} == {5}
+    p = phase(run, "listen_only")
+    d1_gone = p["d1_stop"]["stopped_at"] + p["d1_stop"]["stop_seconds"]
+    times = [b["t"] for b in beats]
+    assert [t for t in times if t > d1_gone] == []
+    # on its schedule: never a burst (a stopped or starved loop starts afresh), mostly 1 s apart
+    gaps = sorted(b - a for a, b in zip(times[1:], times[2:]))
+    assert len(gaps) > 20 and gaps[0] > 0.5 and 0.9 < gaps[len(gaps) // 2] < 1.1, gaps
 
 
 def test_the_logs_are_what_they_claim(run):
