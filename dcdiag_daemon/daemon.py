@@ -143,13 +143,15 @@ class Daemon:
         now = self.clock()
         log_clock = self.log_clock
         if msg is None:
-            # The queue stayed empty while we waited: the bus was quiet for that long after the last
-            # frame, and only for that long.  Not "up to now": frames stamped behind our clock (a
-            # sender late on its schedule, an adapter's batches) would look like silence, and a wait
-            # that overran its timeout (this process descheduled on a loaded CPU) proves nothing
-            # beyond it: the frames sent meanwhile are in the queue, not missing.
+            # The queue stayed empty while we waited: the bus was quiet for that long after the
+            # latest frame, and only for that long.  "Up to now" would make frames stamped behind our
+            # clock (a sender late on its schedule, an adapter's batches) look like silence, and a
+            # wait that overran its timeout (this process descheduled on a loaded CPU) proves nothing
+            # beyond it: the frames sent meanwhile are in the queue, not missing.  Nor beyond now:
+            # frames stamped ahead of our clock keep the margin they always had.
             self._quiet_for += min(now - waited_from, POLL)
-            self._heard_until = max(self._heard_until, self._quiet_from + self._quiet_for)
+            quiet_until = min(self._quiet_from + self._quiet_for, now + log_clock.offset)
+            self._heard_until = max(self._heard_until, quiet_until)
             if not log_clock.holding:
                 log_clock.advance(self._heard_until)
             return
