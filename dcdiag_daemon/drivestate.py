@@ -36,6 +36,7 @@ class DriveView:
     carried_over: tuple[FaultKind, ...] = ()  # active before a restart or reload, not judged since
     freeze_file: str | None = None  # the freeze-frame file of its latest raise, where one is kept
     causes: dict[str, str] = field(default_factory=dict)  # the cause each active fault's raise named, by kind
+    lost_steps: int = 0  # steps whose SYNC never came, as its counter or the profile's tolerance tells
 
     @property
     def cause(self) -> str:
@@ -77,6 +78,6 @@ def view_of(drive: Drive, index: int, freeze_file: str | None = None,
         not_evaluated=dict(d.not_evaluated), malformed=dict(drive.malformed),
         incomplete_steps=drive.assembler.incomplete, minimum=d.minimum,
         minimum_time=d.minimum_time, carried_over=tuple(d.carried_over), freeze_file=freeze_file,
-        causes=dict(causes or {}),
+        causes=dict(causes or {}), lost_steps=drive.assembler.lost,
         estimates={f"{det.kind.label}/{name}": v for det in d.detectors for name, v in det.estimates().items()},
     )

@@ -174,6 +174,7 @@ def test_a_lost_step_is_told_by_the_counter_and_judged_no_further():
     events, daemon = run(profile, as_a_loaded_gateway(kept))
     assembler = daemon.engine.pipeline.drives[0].assembler
     assert events == [] and assembler.lost == 1 and assembler.incomplete == 0
+    assert daemon.engine.drives()[0].lost_steps == 1  # what the status and replay's report show
 
 
 def test_a_daemon_that_starts_while_the_drives_talk_under_load_raises_nothing():

@@ -229,6 +229,7 @@ class Replay:
                 "steps_evaluated": d.steps_judged if d else 0,
                 "steps_not_evaluated": d.not_evaluated if d else {},
                 "incomplete_steps": d.incomplete_steps if d else 0,
+                "lost_steps": d.lost_steps if d else 0,
                 "malformed_frames": d.malformed if d else {},
                 "minimum_eq19": _json_number(d.minimum) if d else None,
                 "minimum_eq19_time": _json_number(d.minimum_time) if d else None,
