@@ -23,7 +23,7 @@ from dcdiag_daemon.candump import read_candump
 from dcdiag_daemon.commands.replay import Replay, replay_file
 from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.core.faults import parse_fault
-from dcdiag_daemon.engine import PERIODIC, Callbacks, HistoryWriter
+from dcdiag_daemon.engine import Callbacks, HistoryWriter
 from dcdiag_daemon.freeze.capture import CHECKPOINT_EVERY
 from dcdiag_daemon.freeze.recorder import FreezeRecorder
 from dcdiag_daemon.freeze.store import FreezeStore, state_header_name
@@ -74,18 +74,17 @@ def replayed(path, freeze_dir=None):
     return raises_of(seen), replay.report()
 
 
-def same_moment(kind, a, b):
-    """For a detector's raise, its step's time to the microsecond a candump file keeps (the daemon's own
-    times have more digits); no data is checked every PERIODIC s of the frames' clock, from the first
-    frame on, and a file starts later than the log did."""
-    return abs(a - b) <= 1e-6 if kind is not FaultKind.NO_DATA else abs(a - b) <= PERIODIC + 1e-6
+def same_moment(a, b):
+    """A raise's time to the microsecond a candump file keeps (the daemon's own times have more digits):
+    a detector's is its step's, no data's the moment its drive's timeout ran out after its last step."""
+    return abs(a - b) <= 1e-6
 
 
 def assert_each_file_raises_its_fault(files):
     """``files``: (path, kind, time of the raise it was written for)."""
     for path, kind, raised in files:
         again, _ = replayed(path)
-        assert any(k is kind and same_moment(kind, t, raised) for k, t in again), (path, kind, raised, again)
+        assert any(k is kind and same_moment(t, raised) for k, t in again), (path, kind, raised, again)
         frames = list(can.CanutilsLogReader(str(path)))  # python-can reads it (an error frame's classes it drops)
         # the frames begin after the newest checkpoint of the drive's state at least BEFORE before the raise
         assert raised - BEFORE - CHECKPOINT_EVERY - 1e-6 <= frames[0].timestamp

@@ -103,6 +103,8 @@ def test_silent_drive_gets_no_data_after_its_timeout_and_clears_when_it_talks(pi
     silence = pipeline.check_silence(0.060)
     assert [(d.profile.name, e.kind, e.transition) for d, e in silence] == [
         ("x-axis", FaultKind.NO_DATA, Transition.RAISE)]
+    # raised when the timeout ran out (9 ms + 50 ms), not at the check (60 ms); the silence seen is its value
+    assert (silence[0][1].time, silence[0][1].value) == (pytest.approx(0.059), pytest.approx(0.051))
     events = play(pipeline, 1, speed=100.0, planned=100.0, t0=0.1)
     assert [(e.kind, e.transition) for _, e in events] == [(FaultKind.NO_DATA, Transition.CLEAR)]
 

@@ -130,8 +130,12 @@ class DriveDiagnosis:
         return events
 
     def check_silence(self, now: float) -> FaultEvent | None:
+        """'No data' once the drive's steps stopped for longer than its limit, as the bus is known quiet
+        up to ``now``; raised at the moment the limit ran out (its last step's time on the step clock
+        plus the limit), not when it was checked, so that the checks' cadence and the frames' delivery
+        do not move it; its value is the silence seen at the check."""
         limit = self.timeout if self.last_sample is not None else self.startup_grace
         if not self.silent and now - self.last_seen > limit:
             self.silent = True
-            return FaultEvent(now, FaultKind.NO_DATA, Transition.RAISE, now - self.last_seen)
+            return FaultEvent(self.last_seen + limit, FaultKind.NO_DATA, Transition.RAISE, now - self.last_seen)
         return None
