@@ -2,6 +2,8 @@
 
 import math
 
+import pytest
+
 from dcdiag_daemon.core.assembly import StepAssembler
 
 ROLES = ("current", "speed", "position", "planned_speed")
@@ -147,6 +149,20 @@ def test_a_sync_later_than_the_timeout_follows_a_pause_whatever_its_counter():
     # around the pause are not T apart; the clock starts afresh there, with the next step continuous
     got = steps_of(a, [(0.0, 1), (0.001, 2), (0.091, 3), (0.092, 4)])
     assert got == [(False, 0.0), (True, 0.001), (False, 0.091), (True, 0.092)] and a.lost == 0
+
+
+def test_the_step_clock_goes_on_over_a_silence_and_restarts_only_off_its_schedule():
+    a = StepAssembler(ROLES, T, sync=True, timeout=0.05)
+    # counters 1 .. 100 on schedule (0 .. 99 ms), then 300 steps without SYNC; the next, counter 161, is
+    # stamped 1.5 ms late at 401.5 ms: 61 steps by the counter plus one turn (the 302.5 ms passed say
+    # so), lost 300; judged afresh, but timed on the old schedule: 400 ms, the origin moved by the
+    # stamp's 1.5 ms / 101 (the 101st stamp averaged) = 0.0149 ms
+    got = steps_of(a, [(k * T, k + 1) for k in range(100)] + [(0.4015, 161)])
+    assert a.lost == 300 and got[-1][0] is False
+    assert got[-1][1] == pytest.approx(0.4 + 1.5e-3 / 101, abs=1e-9)
+    # a counter 100 ahead 10 ms later is 90 ms off its schedule (beyond the timeout): the clock restarts there
+    b = StepAssembler(ROLES, T, sync=True, timeout=0.05)
+    assert steps_of(b, [(0.0, 1), (0.001, 2), (0.011, 102)])[-1] == (False, pytest.approx(0.011))
 
 
 def test_a_repeated_sync_is_the_same_step():

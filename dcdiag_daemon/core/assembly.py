@@ -21,15 +21,17 @@ steps starts afresh where one was lost) is told from the SYNC counter where
 the SYNC carries one (CiA 301: one byte, 1 .. the producer's overflow value,
 then 1 again): the counter's advance is the number of steps, however late or
 early each SYNC was stamped; the stamps only decide how many turns of the
-counter a long silence took, and a SYNC later than the silence timeout
-after its schedule follows a pause of its producer (its step is not T after
-the last).  A SYNC without a counter is the next step when
-it is stamped within the profile's tolerance of its schedule; later, the
-steps its lateness spans were lost.  A step's time is that schedule, the
-step clock: step n at origin + n * T, the origin the mean of the SYNCs'
-stamps less their steps' n * T (the last ``_CLOCK_STEPS`` of them), so that a
-step's time, and that of a fault raised on it, does not jitter with the
-gateway's receive stamps.  Without a SYNC a step's time is its first frame's
+counter a long silence took, and a SYNC off its schedule by more than the
+silence timeout follows a pause of its producer (its step is not T after
+the last).  A SYNC without a counter is the next step when it is stamped
+within the profile's tolerance of its schedule; later, the steps its
+lateness spans were lost.  A step's time is that schedule, the step clock:
+step n at origin + n * T, the origin the mean of the SYNCs' stamps less
+their steps' n * T (the last ``_CLOCK_STEPS`` of them), so that a step's
+time, and that of a fault raised on it, does not jitter with the gateway's
+receive stamps.  The clock goes on over lost steps and silences; it starts
+afresh, from one stamp, only at a SYNC off its schedule (by more than the
+timeout with the counter, the tolerance without).  Without a SYNC a step's time is its first frame's
 stamp, and a step more than T + tolerance after the last breaks continuity.
 """
 
@@ -75,11 +77,11 @@ class StepAssembler:
         self._last_time = -math.inf  # without SYNC: the time of the last step emitted
         # with SYNC: the step clock and the steps' numbers on it
         self._origin = math.nan  # step n is at origin + n * step; nan: no SYNC since the start or a reset
-        self._averaged = 0  # SYNC stamps averaged into the origin since it was last anchored
+        self._averaged = 0  # SYNC stamps averaged into the origin since the clock (re)started
         self._number = 0  # the open step's
         self._last_number = -2  # the last step emitted's; the next one is continuous
         self._counter = 0  # the last SYNC's counter; 0: it carried none
-        self._anchored = False  # the open step's SYNC started the step clock afresh: no step is before it
+        self._afresh = False  # the open step does not follow the last one (steps lost, a pause): judged afresh
         self.duplicates = 0
         self.incomplete = 0
         self.unsynchronised = 0
@@ -110,7 +112,7 @@ class StepAssembler:
         step = self.step
         origin = self._origin
         if isnan(origin):
-            steps, anchor = 0, True
+            steps, afresh, restart = 0, True, True
         else:
             elapsed = timestamp - (origin + self._number * step)  # since the previous step, on the step clock
             if counter and self._counter:
@@ -120,25 +122,30 @@ class StepAssembler:
                 steps = advance + wrap * max(0, round((elapsed / step - advance) / wrap))
                 if steps == 0:
                     return  # the same SYNC again (a log's duplicate): its step goes on
-                # so long a silence that the turns were a guess, or a pause of the producer
-                anchor = 2 * elapsed > wrap * step or elapsed - steps * step > self.timeout
+                # off its schedule by more than the timeout: it follows a pause of the producer (or a
+                # counter started anew), and its step is not on the old schedule
+                restart = abs(elapsed - steps * step) > self.timeout
+                # nor T after the last where the silence was so long that the turns were a guess
+                afresh = restart or 2 * elapsed > wrap * step
             elif elapsed - step <= self.tolerance:
-                steps, anchor = 1, False
+                steps, afresh, restart = 1, False, False
             else:
-                steps, anchor = max(2, round(elapsed / step)), True  # a guess: the clock starts afresh
+                steps, afresh = max(2, round(elapsed / step)), True  # a guess: the steps its lateness spans
+                restart = abs(elapsed - steps * step) > self.tolerance  # off the schedule
             self.lost += steps - 1
         if not isnan(self._opened) and not self._emitted:
             self.incomplete += 1
         self._counter = counter
         number = self._number = self._number + steps
-        if anchor:
+        if restart:
             origin = timestamp - number * step
             self._averaged = 1
         else:
+            # on the schedule, after lost steps too: the clock goes on (one stamp would bring its jitter back)
             averaged = self._averaged = min(self._averaged + 1, _CLOCK_STEPS)
             origin += (timestamp - (origin + number * step)) / averaged
         self._origin = origin
-        self._anchored = anchor
+        self._afresh = afresh
         self._arrived = 0
         self._opened = origin + number * step
         self._emitted = False
@@ -182,7 +189,7 @@ class StepAssembler:
     def _emit(self) -> Sample:
         time, values = self._opened, self._values
         if self.sync:
-            continuous = self._number == self._last_number + 1 and not self._anchored
+            continuous = self._number == self._last_number + 1 and not self._afresh
             self._last_number = self._number
             self._emitted = True
         else:
