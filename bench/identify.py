@@ -5,21 +5,25 @@ the x axis, written by ``simulate``'s encoder as candump .log, read and
 identified as the command does (decode, assemble, judge, fit); target under
 5 s on one core.
 
-``python -m bench.identify --accuracy N``: the figures of docs/identify.md,
-N seeded runs of 30 s of cnc for each of five motors (the three example
-profiles and two of other sizes), the telemetry quantised to the shipped
-DBC's resolution as a log carries it: per parameter the mean and largest
-error, the share within the issue's target (R, kE = kM +-3 %, L, J, kfr
-+-10 %) and the share of runs whose 95 % interval holds the true value.
+``python -m bench.identify --accuracy [--runs N] [--workers W]``: the
+figures of docs/identify.md, N seeded runs (default 100, issue 18's count)
+of 30 s of cnc for each of five motors (the three example profiles and two
+of other sizes), the telemetry quantised to the shipped DBC's resolution as
+a log carries it, on W processes (default 2) at nice 10: per parameter the
+mean and largest error, the share within the issue's target (R, kE = kM
++-3 %, L, J, kfr +-10 %), the median 95 % half-width and the share of runs
+whose 95 % interval holds the true value (target >= 90 %).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -27,7 +31,8 @@ import can
 import numpy as np
 
 from dcdiag_daemon.codec import SHIPPED_DRIVES
-from dcdiag_daemon.commands.identify import noise_floors, read_steps
+from dcdiag_daemon.commands.identify import read_steps, resolution
+from dcdiag_daemon.core.estimator import Resolution
 from dcdiag_daemon.core.identification import PARAMETERS, Steps, identify
 from dcdiag_daemon.core.profile import Limits, MotorParameters
 from dcdiag_daemon.core.simulator import DriveSimulator
@@ -40,10 +45,17 @@ from .common import Stopwatch, result
 SECONDS = 30.0
 TARGET = 5.0
 TARGETS = {"R": 0.03, "L": 0.10, "kE": 0.03, "kM": 0.03, "J": 0.10, "kfr": 0.10}
+COVERAGE_TARGET = 0.90
+BATCH = 10
+"""Seeded runs simulated at once by one worker: the simulator's per-step cost is shared over a batch."""
 RESOLUTION = {"current": 0.01, "speed": 1e-4, "voltage": 0.01}  # the shipped DBC's signals
+SIGNALS = Resolution(**RESOLUTION)
 
 
 def run(quick: bool) -> dict:
+    """The timing, on one core: this process pinned to the first CPU it may use."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     profile = load_profile(SHIPPED_DRIVES / "x-axis.yaml")
     with tempfile.TemporaryDirectory() as folder:
         log = str(Path(folder) / "cnc.log")
@@ -54,7 +66,7 @@ def run(quick: bool) -> dict:
         with Stopwatch() as read:
             steps = read_steps(log, profile)
         with Stopwatch() as fitting:
-            identify(steps, profile, *noise_floors(profile))
+            identify(steps, profile, resolution(profile))
     total = read.seconds + fitting.seconds
     return result("identify", {"log_seconds": SECONDS, "read_s": round(read.seconds, 3),
                                "identify_s": round(fitting.seconds, 3), "total_s": round(total, 3)},
@@ -78,35 +90,51 @@ def quantised(values: np.ndarray, resolution: float) -> np.ndarray:
     return np.round(values / resolution) * resolution
 
 
-def accuracy(runs: int, seed: int = 0) -> list[str]:
-    lines = ["| motor | parameter | mean error | largest error | within target | 95 % interval holds the truth |",
-             "|---|---|---|---|---|---|"]
-    floors = (RESOLUTION["current"] / math.sqrt(12.0), RESOLUTION["speed"] / math.sqrt(12.0))
-    for profile in motors():
-        cycle = preset("cnc", profile)
-        trajectory = cycle.repeat(int(math.ceil(SECONDS / cycle.duration)) + 1)
-        n = int(round(SECONDS / profile.step))
-        errors = {p: [] for p in PARAMETERS}
-        held = {p: 0 for p in PARAMETERS}
-        done = 0
-        for first in range(0, runs, 25):
-            batch = min(25, runs - first)
-            tel = DriveSimulator(profile, trajectory, runs=batch, seed=[seed + first + i for i in range(batch)]).run(n)
-            for r in range(batch):
-                steps = Steps(tel.time, quantised(tel.current[r], RESOLUTION["current"]),
-                              quantised(tel.speed[r], RESOLUTION["speed"]), tel.planned_speed,
-                              quantised(tel.voltage[r], RESOLUTION["voltage"]), np.ones(n, dtype=bool))
-                found = identify(steps, profile, *floors)
-                for e in found.estimates:
-                    truth = getattr(profile.motor, e.name)
-                    errors[e.name].append(e.value / truth - 1.0)
-                    held[e.name] += abs(e.value - truth) <= e.half_width
-                done += 1
+def _identify_batch(task: tuple[int, list[int]]) -> list[dict[str, tuple[float, float]]]:
+    """Simulate the seeded runs ``seeds`` of motor number ``index`` and identify each: name -> (value, half-width)."""
+    index, seeds = task
+    profile = motors()[index]
+    cycle = preset("cnc", profile)
+    trajectory = cycle.repeat(int(math.ceil(SECONDS / cycle.duration)) + 1)
+    n = int(round(SECONDS / profile.step))
+    tel = DriveSimulator(profile, trajectory, runs=len(seeds), seed=seeds).run(n)
+    out = []
+    for r in range(len(seeds)):
+        steps = Steps(tel.time, quantised(tel.current[r], RESOLUTION["current"]),
+                      quantised(tel.speed[r], RESOLUTION["speed"]), tel.planned_speed,
+                      quantised(tel.voltage[r], RESOLUTION["voltage"]), np.ones(n, dtype=bool))
+        found = identify(steps, profile, SIGNALS)
+        out.append({e.name: (e.value, e.half_width) for e in found.estimates})
+    return out
+
+
+def _nice() -> None:
+    os.nice(10)
+
+
+def accuracy(runs: int, workers: int, seed: int = 0) -> list[str]:
+    lines = ["| motor | parameter | mean error | largest error | within target | median 95 % half-width "
+             "| 95 % interval holds the truth |", "|---|---|---|---|---|---|---|"]
+    profiles = motors()
+    tasks = [(i, list(range(seed + first, seed + min(first + BATCH, runs))))
+             for i in range(len(profiles)) for first in range(0, runs, BATCH)]
+    with ProcessPoolExecutor(max_workers=workers, initializer=_nice) as pool:
+        results = list(pool.map(_identify_batch, tasks))
+    missed = []
+    for i, profile in enumerate(profiles):
+        found = [one for (index, _), batch in zip(tasks, results) if index == i for one in batch]
         for p in PARAMETERS:
-            err = np.array(errors[p])
+            truth = getattr(profile.motor, p)
+            err = np.array([f[p][0] / truth - 1.0 for f in found])
+            half = np.array([f[p][1] / truth for f in found])
+            held = float(np.mean(np.abs(err) <= half))
+            if held < COVERAGE_TARGET:
+                missed.append(f"{profile.name} {p} ({100 * held:.0f} %)")
             lines.append(f"| {profile.name} | {p} | {100 * err.mean():+.2f} % | {100 * np.abs(err).max():.2f} % | "
-                         f"{np.mean(np.abs(err) <= TARGETS[p]) * 100:.0f} % | {100 * held[p] / done:.0f} % |")
-        print(f"{profile.name}: {done} runs", file=sys.stderr, flush=True)
+                         f"{np.mean(np.abs(err) <= TARGETS[p]) * 100:.0f} % | {100 * np.median(half):.3g} % | "
+                         f"{100 * held:.0f} % |")
+    lines.append(f"\n{runs} runs per motor; the interval holds the truth in fewer than {100 * COVERAGE_TARGET:.0f} % "
+                 f"of them for: {', '.join(missed) if missed else 'none'}")
     return lines
 
 
@@ -124,7 +152,7 @@ def detection(runs: int) -> list[str]:
     tel = DriveSimulator(true, cycle.repeat(int(math.ceil(SECONDS / cycle.duration)) + 1), seed=1).run(n)
     steps = Steps(tel.time, quantised(tel.current[0], RESOLUTION["current"]), quantised(tel.speed[0], RESOLUTION["speed"]),
                   tel.planned_speed, quantised(tel.voltage[0], RESOLUTION["voltage"]), np.ones(n, dtype=bool))
-    found = identify(steps, off, RESOLUTION["current"] / math.sqrt(12.0), RESOLUTION["speed"] / math.sqrt(12.0))
+    found = identify(steps, off, SIGNALS)
     identified = replace(off, motor=replace(off.motor, **found.identified()))
     pool = process_pool(default_workers())
     tables = [calibrate(p, runs=runs, seed=0, run_batches=pool) for p in (true, identified)]
@@ -141,7 +169,9 @@ def detection(runs: int) -> list[str]:
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(prog="python -m bench.identify")
-    parser.add_argument("--accuracy", type=int, metavar="N", help="N seeded runs per motor: docs/identify.md's table")
+    parser.add_argument("--accuracy", action="store_true", help="seeded runs per motor: docs/identify.md's table")
+    parser.add_argument("--runs", type=int, default=100, metavar="N", help="seeded runs per motor (default 100)")
+    parser.add_argument("--workers", type=int, default=2, metavar="W", help="processes, at nice 10 (default 2)")
     parser.add_argument("--detection", type=int, metavar="N", help="calibrate's N runs for the true and the "
                         "identified profile: the detection tables of docs/identify.md")
     args = parser.parse_args()
@@ -149,7 +179,7 @@ if __name__ == "__main__":
         print("\n".join(detection(args.detection)))
     elif args.accuracy:
         started = time.perf_counter()
-        print("\n".join(accuracy(args.accuracy)))
-        print(f"{time.perf_counter() - started:.0f} s", file=sys.stderr)
+        print("\n".join(accuracy(args.runs, args.workers)))
+        print(f"{time.perf_counter() - started:.0f} s; load average {os.getloadavg()[0]:.1f}", file=sys.stderr)
     else:
         print(run(False))

@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from dcdiag_daemon.core.estimator import Resolution
 from dcdiag_daemon.core.identification import IdentificationError, Steps, identify
 from dcdiag_daemon.core.simulator import DriveSimulator
 from dcdiag_daemon.core.trajectory import Trajectory, preset, preset_acceleration
@@ -56,6 +57,58 @@ def test_a_cnc_run_identifies_every_parameter_within_the_targets(name):
             inside[e.name] += abs(e.value - truth) <= e.half_width
     # the 95 % intervals of the mechanical parameters hold the truth (docs/identify.md has the 100-run figure)
     assert inside["J"] >= 3 and inside["kfr"] >= 3, inside
+
+
+def first_order_steps(profile, tau, seconds, fine=200):
+    """A drive whose current answers each command step with exp(-t/tau), from a node; its exact U and omega.
+
+    The current command walks a sequence of levels held 40 ms each (speeds of both signs, accelerations
+    and cruises); I(t) is known in closed form, omega integrated on a grid of ``fine`` points per step,
+    U(k) the mean of R*I + L*dI/dt + kE*omega over [t_k, t_k+1): no quadrature but the fine grid's.
+    """
+    m, step = profile.motor, profile.step
+    n = int(round(seconds / step))
+    levels = np.tile([4.0, 0.4, 0.4, -4.0, -4.0, -0.4, -0.4, 4.0, 2.0, 0.8, -2.0, -3.0, 0.2, 2.0], n // 40 // 14 + 1)
+    t = np.arange(n * fine + 1) * (step / fine)
+    current = np.zeros_like(t)
+    for j, (before, after) in enumerate(zip(np.concatenate(([0.0], levels[:-1])), levels)):
+        since = t - j * 40 * step
+        on = since >= 0.0
+        current[on] += (after - before) * (1.0 - np.exp(-since[on] / tau))
+    speed = np.zeros_like(t)
+    h = step / fine
+    for k in range(1, t.size):  # J dw/dt = kM I - kfr w (no load): exact step for I linear over h
+        a, b = m.kM / m.J, m.kfr / m.J
+        decay = np.exp(-b * h)
+        i0, i1 = current[k - 1], current[k]
+        speed[k] = speed[k - 1] * decay + a * ((i0 * (1 - decay) / b) + (i1 - i0) * (h - (1 - decay) / b) / (b * h))
+    nodes = slice(0, n * fine + 1, fine)
+    rest = m.R * current + m.kE * speed  # smooth on the fine grid; L*dI/dt integrates to L*dI exactly
+    voltage = np.array([np.trapezoid(rest[k * fine:(k + 1) * fine + 1], dx=h) / step for k in range(n)])
+    voltage += m.L * np.diff(current[nodes]) / step
+    nodes = slice(0, n * fine, fine)
+    return Steps(t[nodes], current[nodes], speed[nodes], speed[nodes], voltage, np.ones(n, dtype=bool))
+
+
+def test_the_current_integral_s_quadrature_error_is_fitted_not_taken_for_inductance():
+    # A current loop faster than T: each command step's response exp(-t/tau) bends within the step, and the
+    # trapezoid integrates every step's current short by c*T*dI, c = 1/(1 - r) - tau/T - 1/2, r = exp(-T/tau)
+    # (integrate the exponential over a step).  The speed, a*integral of I (a = kM/J), carries the response
+    # as -a*tau*dI*exp(-t/tau), whose trapezoid errs by -c*T*a*tau*dI.  In the electrical row that makes
+    # R*c*T*dI - kE*c*T*a*tau*dI: alone, the fit would find L + c*T*(R - kE*a*tau).  In the mechanical row
+    # it is a*c*T*dI (the kfr/J*integral omega share, 6e-5 of it, left out): the fit's quadrature column is a*c.
+    profile = load_profile(X_AXIS)
+    m, step, tau = profile.motor, profile.step, 0.3e-3
+    r = np.exp(-step / tau)
+    c = 1.0 / (1.0 - r) - tau / step - 0.5  # 0.237
+    a = m.kM / m.J
+    result = identify(first_order_steps(profile, tau, 6.0), profile, Resolution(current=1e-4, speed=1e-4))
+    assert result.electrical.theta[1] == pytest.approx(m.L + c * step * (m.R - m.kE * a * tau), rel=1e-4)  # +3.2 %
+    assert result.mechanical.theta[3] / a == pytest.approx(c, rel=1e-3)
+    found = result.estimate("L")
+    assert found.value == pytest.approx(m.L, rel=1e-3)  # L - c*T*kE*a*tau: 7e-4 of L below
+    for name in ("R", "kE", "J", "kfr"):
+        assert result.estimate(name).value == pytest.approx(getattr(m, name), rel=5e-3), name
 
 
 def test_a_profile_30_percent_off_does_not_move_what_is_found():

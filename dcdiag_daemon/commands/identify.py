@@ -22,6 +22,7 @@ import can
 
 from ..codec import DEFAULT_NODE_ID, load_dbc
 from ..core.decision import FaultKind, Transition
+from ..core.estimator import Resolution
 from ..core.identification import PARAMETERS, Identification, IdentificationError, Steps, identify, predict
 from ..core.profile import DriveProfile
 from ..errors import DataError, UsageError
@@ -108,15 +109,16 @@ def with_node(profile: DriveProfile, node: int | None) -> DriveProfile:
     return replace(profile, node_id=node, frames=replace(layout, id_offset=node))
 
 
-def noise_floors(profile: DriveProfile) -> tuple[float, float]:
-    """The current and speed readings' noise at zero: their signals' DBC resolution / sqrt(12)."""
+def resolution(profile: DriveProfile) -> Resolution:
+    """The steps of the current, speed and voltage signals in the profile's DBC (voltage 0 without one)."""
     layout = profile.frames
     db = load_dbc(layout.dbc)
-    floors = []
-    for ref in (layout.current, layout.speed):
-        signal = db.get_message_by_name(ref.message).get_signal_by_name(ref.signal)
-        floors.append(abs(float(signal.scale)) / math.sqrt(12.0))
-    return floors[0], floors[1]
+
+    def step(ref) -> float:
+        return abs(float(db.get_message_by_name(ref.message).get_signal_by_name(ref.signal).scale))
+
+    return Resolution(current=step(layout.current), speed=step(layout.speed),
+                      voltage=step(layout.voltage) if layout.voltage is not None else 0.0)
 
 
 def read_steps(path: str, profile: DriveProfile) -> Steps:
@@ -162,8 +164,9 @@ def result_lines(result: Identification, profile: DriveProfile) -> list[str]:
         interval = f"+-{_number(e.half_width, e.name)}" if math.isfinite(e.half_width) else "-"
         change = (f"{100 * (e.value / e.profile_value - 1):+.1f} %"
                   if math.isfinite(e.value) and e.profile_value else "-")
+        verdict = "identified" if e.identified else "NOT identifiable"
         rows.append([f"{e.name} ({unit})", _number(e.value, e.name), interval, _number(e.profile_value, e.name),
-                     change, "identified" if e.identified else "NOT identifiable"])
+                     change, verdict + " (= kE, assumed)" if e.name == "kM" else verdict])
     widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
     for n, r in enumerate(rows):
         lines.append("  " + "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
@@ -186,7 +189,11 @@ def result_lines(result: Identification, profile: DriveProfile) -> list[str]:
         torques = [d.torque for d in loads]
         lines.append(f"  loads of {min(torques):.3g} to {max(torques):.3g} N*m over {len(loads)} stretches of held "
                      f"command, the first from +{loads[0].start:.3f} s (the report lists them)")
-    lines.append("  kM is taken equal to kE (SI units: one flux makes the voltage and the torque)")
+    for note in ("kM is not measured but taken equal to kE (SI units: one flux makes the voltage and the torque); "
+                 "J and kfr rest on it: a drive whose kM differs has them off by kE/kM",
+                 "friction is viscous only (kfr, the paper's eq. 3): the model has no Coulomb (dry) friction term, so "
+                 "none is estimated; a drive's dry friction shows in the loads found and the mechanical residual"):
+        lines.extend(textwrap.wrap(note, 100, initial_indent="  ", subsequent_indent="    "))
     return lines
 
 
@@ -296,7 +303,7 @@ def _do_identify(args: argparse.Namespace) -> int:
         if isinstance(err, DataError):
             raise
         raise DataError(f"{args.log}: {err}") from None
-    result = identify(steps, profile, *noise_floors(profile))
+    result = identify(steps, profile, resolution(profile))
     print("\n".join(result_lines(result, profile)))
     if args.report:
         Path(args.report).write_text(json.dumps(report_json(result, profile), indent=1) + "\n", encoding="utf-8")

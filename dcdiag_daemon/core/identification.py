@@ -11,6 +11,37 @@ each weighted by the variance the channels' accuracies give it:
   torque) J = kE/(kM/J) and kfr = (kfr/J)*J, their intervals by the delta
   method from the two fits, which share no reading noise that matters.
 
+The current integral's quadrature error is a parameter of the mechanical
+fit.  ``Window`` integrates I by the trapezoid rule over 1 ms steps, and
+where the drive's current loop moves I within a step (each command step:
+a ramp's start and end, a load step) the true integral differs from the
+trapezoid's by up to T*|dI|/2, with a sign that follows the response's
+shape, the same at every command step of the drive: not noise that
+averages out.  Counted as c*T*(I_b - I_a) over a window, it enters the
+electrical row as R*c*T*dI, indistinguishable from L*dI (the electrical fit
+finds L' = L + R*c*T: +2 % on the x axis, +11 % on the 100 W servo), and the
+mechanical row as (kM/J)*c*T*dI, which no other mechanical regressor
+resembles.  So the mechanical fit carries beta = (kM/J)*c on the column
+T*(I_b - I_a)/span (the speed, the integral of the current, sees the true
+integral), and L = L' - R*T*beta/(kM/J), its interval by the delta method
+over both fits.
+
+A reading's rounding to its signal's resolution q is not noise that
+averages out either where nothing dithers it.  A drive reports U exactly,
+rounded; a cruise's current is a few hundredths of an ampere, whose noise
+(eq. 8, relative) is far below q = 0.01 A.  Over a cruise such a signal
+holds still within one rounding step, and every reading of the cruise
+carries the same rounding error, up to q/2 (on the x axis, 5 mV of the
+0.14 V that R*I is at a cruise: R +0.1 %, ten times its interval, when
+counted as q^2/12 per reading).  So a window's mean U and mean I get the
+variance q^2/12 divided by the rounding levels their readings span (at most
+the readings: a ramp's U crosses a level every step, and a noise above q
+makes the readings cross levels as well), and the still windows (two levels
+or fewer) on one level share one error, wherever they are in the log (a
+machine's cycle comes back to the same cruise, and its U to the same
+rounding): each of k such windows counts k times that variance, so that
+together they weigh as one.
+
 The load torque M is an unknown input.  A machine's load changes where it
 cuts, and a cut is a stretch of constant command (a feed).  So the log is cut
 into stretches where the planned speed omega* is held, and each stretch gets
@@ -36,6 +67,7 @@ import numpy as np
 
 from ..errors import DataError
 from .criterion import Criterion, Verdict
+from .estimator import Resolution
 from .least_squares import CONFIDENCE, Fit, fit, t_quantile
 from .profile import DriveProfile
 from .regression import ChannelNoise, Window
@@ -54,6 +86,9 @@ MIN_DURATION = 1.0
 MIN_WINDOWS = 20
 HELD = 1e-3
 """rad/s: a planned speed that moves less than this from one step to the next is held."""
+QUADRATURE = 3
+"""The mechanical fit's column of the current integral's quadrature error (kM/J)*c; the loads follow it."""
+FIRST_LOAD = QUADRATURE + 1
 CORRELATED = 0.99
 """|correlation| of two estimates beyond which the log cannot tell them apart."""
 
@@ -142,44 +177,49 @@ class Identification:
         return {e.name: e.value for e in self.estimates if e.identified}
 
 
-def identify(steps: Steps, profile: DriveProfile, current_floor: float = 0.0, speed_floor: float = 0.0,
+def identify(steps: Steps, profile: DriveProfile, resolution: Resolution | None = None,
              window_time: float = WINDOW_TIME) -> Identification:
     """R, L, kE, kM, J and kfr of the drive that ran ``steps``, with intervals and verdicts.
 
-    ``current_floor`` and ``speed_floor`` are the readings' noise at zero
-    (the signals' resolution / sqrt(12)).  Raises IdentificationError when
-    the log cannot carry an identification at all.
+    ``resolution``: the steps of the log's signals, whose rounding is the
+    readings' noise at zero (q/sqrt(12)) and, where nothing dithers it, an
+    error shared by the readings of a still stretch (the module docstring).
+    Raises IdentificationError when the log cannot carry an identification at all.
     """
     _check_usable(steps, profile)
     m = profile.motor
+    q = resolution if resolution is not None else Resolution()
     length = max(1, int(round(window_time / profile.step)))
-    noise = (ChannelNoise(profile.accuracy.current, current_floor), ChannelNoise(profile.accuracy.speed, speed_floor))
+    noise = (ChannelNoise(profile.accuracy.current, q.current / math.sqrt(12.0)),
+             ChannelNoise(profile.accuracy.speed, q.speed / math.sqrt(12.0)))
     holds = _holds(steps)
-    theta_e = (m.R, m.L, m.kE)
-    theta_m = (m.kM / m.J, m.kfr / m.J, 0.0)
-    rows = _rows(steps, length, profile.step, noise, theta_e, theta_m, holds)
+    rows = _rows(steps, length, profile.step, noise, holds, q)
     if rows.count < MIN_WINDOWS:
         raise IdentificationError(f"too short: {rows.count} windows of {length * profile.step * 1e3:g} ms of "
                                   f"continuous steps; identify needs at least {MIN_WINDOWS}")
     has_voltage = bool(np.isfinite(rows.electrical_values).sum() >= MIN_WINDOWS)
-    electrical = fit(rows.electrical, rows.electrical_values, rows.electrical_variances) if has_voltage else None
-    mechanical, load_holds = _fit_mechanical(rows, holds)
-    # second pass: the rows' variances at the parameters found rather than the profile's
+    theta_e = (m.R, m.L, m.kE)
+    theta_m = (m.kM / m.J, m.kfr / m.J)
+    electrical = fit(rows.electrical, rows.electrical_values, rows.electrical_variances(theta_e)) \
+        if has_voltage else None
+    mechanical, load_holds = _fit_mechanical(rows, holds, rows.mechanical_variances(theta_m))
+    # again with the rows' variances at the parameters found rather than the profile's
     if electrical is not None and np.all(np.isfinite(electrical.theta)):
         theta_e = tuple(float(v) for v in electrical.theta)
-    if np.all(np.isfinite(mechanical.theta[:3])):
-        theta_m = (float(mechanical.theta[0]), float(mechanical.theta[1]), 0.0)
-    rows = _rows(steps, length, profile.step, noise, theta_e, theta_m, holds)
+    if np.all(np.isfinite(mechanical.theta[:2])):
+        theta_m = (float(mechanical.theta[0]), float(mechanical.theta[1]))
+    electrical_variances = rows.electrical_variances(theta_e)
+    mechanical_variances = rows.mechanical_variances(theta_m)
     if has_voltage:
-        electrical = fit(rows.electrical, rows.electrical_values, rows.electrical_variances)
-    mechanical, load_holds = _fit_mechanical(rows, holds)
+        electrical = fit(rows.electrical, rows.electrical_values, electrical_variances)
+    mechanical, load_holds = _fit_mechanical(rows, holds, mechanical_variances)
 
     largest_acceleration = float(np.max(np.abs(rows.mechanical_values)))
     rates = np.abs(np.diff(steps.current)) / profile.step
     largest_rate = float(np.max(rates[steps.continuous[1:]])) if len(steps) > 1 else 0.0
     estimates = _estimates(profile, electrical, mechanical, largest_acceleration, largest_rate, steps)
     loads = []
-    for column, hold in enumerate(load_holds, start=3):
+    for column, hold in enumerate(load_holds, start=FIRST_LOAD):
         where = np.nonzero(holds.ids == hold)[0]
         j = profile.motor.J if not estimates[4].identified else estimates[4].value
         loads.append(Load(float(steps.time[where[0]] - steps.time[0]), float(steps.time[where[-1]] - steps.time[0]),
@@ -192,9 +232,9 @@ def identify(steps: Steps, profile: DriveProfile, current_floor: float = 0.0, sp
         estimates=tuple(estimates), electrical=electrical, mechanical=mechanical, loads=tuple(loads),
         duration=float(steps.time[-1] - steps.time[0]), steps=len(steps), windows=rows.count,
         window_time=length * profile.step,
-        electrical_allowed_rms=allowed(rows.electrical_variances[np.isfinite(rows.electrical_values)])
+        electrical_allowed_rms=allowed(electrical_variances[np.isfinite(rows.electrical_values)])
         if has_voltage else math.nan,
-        mechanical_allowed_rms=allowed(rows.mechanical_variances),
+        mechanical_allowed_rms=allowed(mechanical_variances),
         largest_acceleration=largest_acceleration, largest_current_rate=largest_rate,
         speed_range=(float(np.min(steps.speed)), float(np.max(steps.speed))),
         theta_mechanical=(float(mechanical.theta[0]), float(mechanical.theta[1]), float(mechanical.theta[2])),
@@ -270,56 +310,115 @@ def _holds(steps: Steps) -> _Holds:
 @dataclass(frozen=True)
 class _Rows:
     count: int
+    step: float
     electrical: np.ndarray
     electrical_values: np.ndarray
-    electrical_variances: np.ndarray
+    electrical_forms: np.ndarray
+    """(windows, 4): A, B, C, D of the noise variance R^2*A + L^2*B + 2*R*L*C + kE^2*D (``Window``'s)."""
+    voltage_rounding: np.ndarray
     mechanical: np.ndarray
     mechanical_values: np.ndarray
-    mechanical_variances: np.ndarray
+    mechanical_forms: np.ndarray
+    """(windows, 4): V, N, M, C of the noise variance V + a^2*N + b^2*M + 2*b*C, a = kM/J, b = kfr/J."""
     hold_share: np.ndarray
     """(windows, holds): the share of each window's step intervals in each stretch of held command."""
 
+    def electrical_variances(self, theta: Sequence[float]) -> np.ndarray:
+        r, l, ke = theta
+        f = self.electrical_forms
+        return r * r * f[:, 0] + l * l * f[:, 1] + 2.0 * r * l * f[:, 2] + ke * ke * f[:, 3] + self.voltage_rounding
 
-def _rows(steps: Steps, length: int, step: float, noise: tuple[ChannelNoise, ChannelNoise],
-          theta_e: Sequence[float], theta_m: Sequence[float], holds: _Holds) -> _Rows:
+    def mechanical_variances(self, theta: Sequence[float]) -> np.ndarray:
+        a, b = theta
+        f = self.mechanical_forms
+        return f[:, 0] + a * a * f[:, 1] + b * b * f[:, 2] + 2.0 * b * f[:, 3]
+
+
+def _rows(steps: Steps, length: int, step: float, noise: tuple[ChannelNoise, ChannelNoise], holds: _Holds,
+          resolution: Resolution) -> _Rows:
+    """The windows' rows, and their noise variances as quadratic forms in the parameters (one pass of the log).
+
+    ``Window``'s variances are quadratic in theta; their coefficients come
+    from evaluating them at unit and sum vectors, so that the fit can weigh
+    the rows at any theta without a second pass.
+    """
     window = Window(length, step, noise[0], noise[1])
     current, speed, voltage = steps.current.tolist(), steps.speed.tolist(), steps.voltage.tolist()
     continuous = steps.continuous.tolist()
-    e_rows, e_values, e_vars, m_rows, m_values, m_vars, ends = [], [], [], [], [], [], []
+    e_rows, e_values, e_forms, m_rows, m_values, m_forms, ends = [], [], [], [], [], [], []
     for k in range(len(current)):
         if window.push(current[k], speed[k], voltage[k], continuous[k]):
             e_rows.append(window.electrical_regressors)
             e_values.append(window.electrical_value)
-            e_vars.append(window.electrical_variance(theta_e))
+            ev = window.electrical_variance
+            a, b, d = ev((1.0, 0.0, 0.0)), ev((0.0, 1.0, 0.0)), ev((0.0, 0.0, 1.0))
+            e_forms.append((a, b, 0.5 * (ev((1.0, 1.0, 0.0)) - a - b), d))
             m_rows.append(window.mechanical_regressors)
             m_values.append(window.mechanical_value)
-            m_vars.append(window.mechanical_variance(theta_m))
+            mv = window.mechanical_variance
+            v, plus, minus = mv((0.0, 0.0)), mv((0.0, 1.0)), mv((0.0, -1.0))
+            m_forms.append((v, mv((1.0, 0.0)) - v, 0.5 * (plus + minus) - v, 0.25 * (plus - minus)))
             ends.append(k)
     count = len(ends)
     share = np.zeros((count, holds.count))
+    intervals = np.asarray(ends, dtype=int).reshape(count, 1) - np.arange(length, 0, -1)[None, :]  # each window's k
+    # the rounding shared by still readings, beyond what the windows count (q^2/12 per reading, independent)
+    voltage_rounding = _rounding_variances(steps.voltage[intervals], resolution.voltage)
+    current_rounding = np.maximum(_rounding_variances(steps.current[intervals], resolution.current)
+                                  - resolution.current**2 / 12.0 / length, 0.0)
     if count and holds.count:
-        intervals = np.asarray(ends)[:, None] - np.arange(length, 0, -1)[None, :]  # the intervals k of each window
         ids = holds.ids[intervals]
         for j in range(holds.count):
             share[:, j] = (ids == j).mean(axis=1)
-    return _Rows(count, np.array(e_rows).reshape(count, 3), np.array(e_values), np.array(e_vars),
-                 np.array(m_rows).reshape(count, 3), np.array(m_values), np.array(m_vars), share)
+    e_forms_array = np.array(e_forms).reshape(count, 4)
+    e_forms_array[:, 0] += current_rounding  # R^2 times the mean current's
+    m_forms_array = np.array(m_forms).reshape(count, 4)
+    m_forms_array[:, 1] += current_rounding  # (kM/J)^2 times it
+    return _Rows(count, step, np.array(e_rows).reshape(count, 3), np.array(e_values), e_forms_array,
+                 voltage_rounding, np.array(m_rows).reshape(count, 3), np.array(m_values), m_forms_array, share)
 
 
-def _fit_mechanical(rows: _Rows, holds: _Holds) -> tuple[Fit, list[int]]:
-    """The mechanical fit with a load per stretch of held command that needs one; those stretches' ids."""
+def _rounding_variances(readings: np.ndarray, resolution: float) -> np.ndarray:
+    """The variance of each window's mean reading (``readings``: windows x steps) from rounding to ``resolution``.
+
+    See the module docstring: q^2/12 over the levels a window spans (at most
+    its readings), times the number of still windows on its level.
+    """
+    count, n = readings.shape
+    if resolution <= 0.0 or count == 0:
+        return np.zeros(count)
+    with np.errstate(invalid="ignore"):
+        low, high = np.nanmin(readings, axis=1), np.nanmax(readings, axis=1)
+    levels = np.clip(np.nan_to_num((high - low) / resolution, nan=0.0) + 1.0, 1.0, float(n))
+    variance = resolution * resolution / 12.0 / levels
+    still = levels < 2.5
+    level = np.round(np.nan_to_num(low) / resolution)
+    sharing = np.ones(count)
+    if still.any():
+        _, group, size = np.unique(level[still], return_inverse=True, return_counts=True)
+        sharing[still] = size[group]
+    return variance * sharing
+
+
+def _fit_mechanical(rows: _Rows, holds: _Holds, variances: np.ndarray) -> tuple[Fit, list[int]]:
+    """The mechanical fit with a load per stretch of held command that needs one; those stretches' ids.
+
+    Its columns: kM/J, kfr/J, the shared load M/J, the quadrature error
+    (``QUADRATURE``, see the module docstring), then the chosen loads.
+    """
     present = [j for j in range(holds.count) if rows.hold_share[:, j].any()]
+    quadrature = rows.step * rows.electrical[:, 1:2]  # T*(I_b - I_a)/span
     chosen = present
     for _ in range(5):
-        phi = np.column_stack([rows.mechanical] + [-rows.hold_share[:, j] for j in chosen])
-        result = fit(phi, rows.mechanical_values, rows.mechanical_variances)
-        t = np.abs(result.theta[3:]) / result.standard_errors[3:]
+        phi = np.column_stack([rows.mechanical, quadrature] + [-rows.hold_share[:, j] for j in chosen])
+        result = fit(phi, rows.mechanical_values, variances)
+        t = np.abs(result.theta[FIRST_LOAD:]) / result.standard_errors[FIRST_LOAD:]
         kept = [j for j, tj in zip(chosen, t) if tj > LOAD_SIGMAS]
         if kept == chosen:
             return result, chosen
         chosen = kept
-    phi = np.column_stack([rows.mechanical] + [-rows.hold_share[:, j] for j in chosen])
-    return fit(phi, rows.mechanical_values, rows.mechanical_variances), chosen
+    phi = np.column_stack([rows.mechanical, quadrature] + [-rows.hold_share[:, j] for j in chosen])
+    return fit(phi, rows.mechanical_values, variances), chosen
 
 
 def _estimates(profile: DriveProfile, electrical: Fit | None, mechanical: Fit, largest_acceleration: float,
@@ -328,12 +427,13 @@ def _estimates(profile: DriveProfile, electrical: Fit | None, mechanical: Fit, l
     dof = min(mechanical.rows - mechanical.theta.size, electrical.rows - 3 if electrical is not None else math.inf)
     z = t_quantile(0.5 + CONFIDENCE / 2.0, float(max(dof, 1)))
     values: dict[str, tuple[float, float]] = {}  # name -> (value, standard error)
+    a, b = float(mechanical.theta[0]), float(mechanical.theta[1])
+    cov_m = mechanical.covariance
     if electrical is not None:
         for i, name in enumerate(("R", "L", "kE")):
             values[name] = (float(electrical.theta[i]), float(electrical.standard_errors[i]))
         values["kM"] = values["kE"]
-    a, b = float(mechanical.theta[0]), float(mechanical.theta[1])
-    cov_m = mechanical.covariance
+        values["L"] = _without_quadrature(electrical, mechanical, profile.step)
     if "kE" in values:
         ke, se_ke = values["kE"]
         j = ke / a
@@ -357,6 +457,24 @@ def _estimates(profile: DriveProfile, electrical: Fit | None, mechanical: Fit, l
                                        largest_acceleration, largest_rate, steps)
         out.append(Estimate(name, value, half, current, ok, reason))
     return out
+
+
+def _without_quadrature(electrical: Fit, mechanical: Fit, step: float) -> tuple[float, float]:
+    """L and its standard error from the electrical fit's L' = L + R*T*c and the mechanical fit's beta = (kM/J)*c.
+
+    L = L' - R*T*beta/a (a = kM/J); its variance by the delta method, the
+    two fits taken as independent (they share the current readings, whose
+    noise is a small part of either's error).
+    """
+    r, l_apparent = float(electrical.theta[0]), float(electrical.theta[1])
+    a, beta = float(mechanical.theta[0]), float(mechanical.theta[QUADRATURE])
+    value = l_apparent - r * step * beta / a
+    grad_e = np.array([-step * beta / a, 1.0])  # d L / d (R, L')
+    grad_m = np.array([r * step * beta / a**2, -r * step / a])  # d L / d (a, beta)
+    cov_e = electrical.covariance[np.ix_([0, 1], [0, 1])]
+    cov_m = mechanical.covariance[np.ix_([0, QUADRATURE], [0, QUADRATURE])]
+    variance = float(grad_e @ cov_e @ grad_e + grad_m @ cov_m @ grad_m)
+    return value, math.sqrt(variance) if math.isfinite(variance) and variance >= 0.0 else math.inf
 
 
 def _no_voltage(name: str) -> str:
