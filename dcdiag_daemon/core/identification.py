@@ -1,8 +1,10 @@
 """Identifying a drive's motor from a recorded run: least squares over the whole log.
 
 The rows are ``core.regression``'s (the online estimator's own), here over
-windows of ``WINDOW_TIME`` and fitted all at once (``core.least_squares``),
-each weighted by the variance the channels' accuracies give it:
+windows of ``WINDOW_TIME`` (the electrical equation) and of
+``MECHANICAL_WINDOW_TIME`` (J and kfr), fitted all at once
+(``core.least_squares``), each weighted by the variance the channels'
+accuracies give it:
 
 - the electrical equation gives theta_e = [R, L, kE] directly (it needs the
   armature voltage: a layout without ``frames.voltage`` cannot give them);
@@ -24,7 +26,8 @@ mechanical row as (kM/J)*c*T*dI, which no other mechanical regressor
 resembles.  So the mechanical fit carries beta = (kM/J)*c on the column
 T*(I_b - I_a)/span (the speed, the integral of the current, sees the true
 integral), and L = L' - R*T*beta/(kM/J), its interval by the delta method
-over both fits.
+over both fits, the mechanical one over the electrical fit's windows.  J and
+kfr come from a mechanical fit over longer windows (``MECHANICAL_WINDOW_TIME``).
 
 A reading's rounding to its signal's resolution q is not noise that
 averages out either where nothing dithers it.  A drive reports U exactly,
@@ -75,8 +78,14 @@ from .sample import Sample
 from .trajectory import preset_acceleration
 
 WINDOW_TIME = 0.05
-"""s per window: long, so that a cruise's speed difference beats the speed noise; the integral form is
-exact over any length (core.regression), and a load's share of a window is counted."""
+"""s per window of the electrical fit (and of the quadrature error's): a ramp's start and end in windows
+of their own, so that each window's quadrature error follows its own change of current."""
+MECHANICAL_WINDOW_TIME = 0.2
+"""s per window of the fit that gives J and kfr: the speed readings' noise enters a mechanical row only
+through its end readings, (omega_b - omega_a)/span, so a window four times longer carries a quarter of
+it per unit of acceleration; what tells kfr from a load is a cruise's tiny deceleration (on the 100 W
+servo 20 rad/s^2 against 1 rad/s of speed noise).  The integral form is exact over any length
+(core.regression), and a load's share of a window is counted."""
 BAND_SHARE = 0.25
 """An identified parameter's 95 % half-width is at most this share of its tolerance band's width."""
 LOAD_SIGMAS = 5.0
@@ -178,7 +187,8 @@ class Identification:
 
 
 def identify(steps: Steps, profile: DriveProfile, resolution: Resolution | None = None,
-             window_time: float = WINDOW_TIME) -> Identification:
+             window_time: float = WINDOW_TIME, mechanical_window_time: float = MECHANICAL_WINDOW_TIME
+             ) -> Identification:
     """R, L, kE, kM, J and kfr of the drive that ran ``steps``, with intervals and verdicts.
 
     ``resolution``: the steps of the log's signals, whose rounding is the
@@ -197,27 +207,33 @@ def identify(steps: Steps, profile: DriveProfile, resolution: Resolution | None 
     if rows.count < MIN_WINDOWS:
         raise IdentificationError(f"too short: {rows.count} windows of {length * profile.step * 1e3:g} ms of "
                                   f"continuous steps; identify needs at least {MIN_WINDOWS}")
+    long_rows = _rows(steps, max(1, int(round(mechanical_window_time / profile.step))), profile.step, noise, holds, q)
+    if long_rows.count < MIN_WINDOWS:  # a short log: its J and kfr from the short windows
+        long_rows = rows
     has_voltage = bool(np.isfinite(rows.electrical_values).sum() >= MIN_WINDOWS)
     theta_e = (m.R, m.L, m.kE)
     theta_m = (m.kM / m.J, m.kfr / m.J)
     electrical = fit(rows.electrical, rows.electrical_values, rows.electrical_variances(theta_e)) \
         if has_voltage else None
-    mechanical, load_holds = _fit_mechanical(rows, holds, rows.mechanical_variances(theta_m))
+    mechanical, load_holds = _fit_mechanical(long_rows, holds, long_rows.mechanical_variances(theta_m))
     # again with the rows' variances at the parameters found rather than the profile's
     if electrical is not None and np.all(np.isfinite(electrical.theta)):
         theta_e = tuple(float(v) for v in electrical.theta)
     if np.all(np.isfinite(mechanical.theta[:2])):
         theta_m = (float(mechanical.theta[0]), float(mechanical.theta[1]))
     electrical_variances = rows.electrical_variances(theta_e)
-    mechanical_variances = rows.mechanical_variances(theta_m)
+    mechanical_variances = long_rows.mechanical_variances(theta_m)
     if has_voltage:
         electrical = fit(rows.electrical, rows.electrical_values, electrical_variances)
-    mechanical, load_holds = _fit_mechanical(rows, holds, mechanical_variances)
+    mechanical, load_holds = _fit_mechanical(long_rows, holds, mechanical_variances)
+    # the quadrature error seen in the short windows, the electrical fit's own (its kM/J a by-product)
+    quadrature = _fit_mechanical(rows, holds, rows.mechanical_variances(theta_m))[0] if long_rows is not rows \
+        else mechanical
 
     largest_acceleration = float(np.max(np.abs(rows.mechanical_values)))
     rates = np.abs(np.diff(steps.current)) / profile.step
     largest_rate = float(np.max(rates[steps.continuous[1:]])) if len(steps) > 1 else 0.0
-    estimates = _estimates(profile, electrical, mechanical, largest_acceleration, largest_rate, steps)
+    estimates = _estimates(profile, electrical, mechanical, quadrature, largest_acceleration, largest_rate, steps)
     loads = []
     for column, hold in enumerate(load_holds, start=FIRST_LOAD):
         where = np.nonzero(holds.ids == hold)[0]
@@ -421,8 +437,8 @@ def _fit_mechanical(rows: _Rows, holds: _Holds, variances: np.ndarray) -> tuple[
     return fit(phi, rows.mechanical_values, variances), chosen
 
 
-def _estimates(profile: DriveProfile, electrical: Fit | None, mechanical: Fit, largest_acceleration: float,
-               largest_rate: float, steps: Steps) -> list[Estimate]:
+def _estimates(profile: DriveProfile, electrical: Fit | None, mechanical: Fit, quadrature: Fit,
+               largest_acceleration: float, largest_rate: float, steps: Steps) -> list[Estimate]:
     m, bands = profile.motor, profile.tolerances
     dof = min(mechanical.rows - mechanical.theta.size, electrical.rows - 3 if electrical is not None else math.inf)
     z = t_quantile(0.5 + CONFIDENCE / 2.0, float(max(dof, 1)))
@@ -433,7 +449,7 @@ def _estimates(profile: DriveProfile, electrical: Fit | None, mechanical: Fit, l
         for i, name in enumerate(("R", "L", "kE")):
             values[name] = (float(electrical.theta[i]), float(electrical.standard_errors[i]))
         values["kM"] = values["kE"]
-        values["L"] = _without_quadrature(electrical, mechanical, profile.step)
+        values["L"] = _without_quadrature(electrical, quadrature, profile.step)
     if "kE" in values:
         ke, se_ke = values["kE"]
         j = ke / a
@@ -460,7 +476,8 @@ def _estimates(profile: DriveProfile, electrical: Fit | None, mechanical: Fit, l
 
 
 def _without_quadrature(electrical: Fit, mechanical: Fit, step: float) -> tuple[float, float]:
-    """L and its standard error from the electrical fit's L' = L + R*T*c and the mechanical fit's beta = (kM/J)*c.
+    """L and its standard error from the electrical fit's L' = L + R*T*c and a mechanical fit's beta = (kM/J)*c
+    over the same windows.
 
     L = L' - R*T*beta/a (a = kM/J); its variance by the delta method, the
     two fits taken as independent (they share the current readings, whose
