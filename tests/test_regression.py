@@ -230,13 +230,27 @@ def test_a_three_row_fit_by_hand():
 
 
 def test_weights_are_inverse_variances():
-    # the row of variance 4 counts as a quarter: the same as the row divided by 2
+    # each row counts as the row divided by its standard deviation (0.1, and 0.2 for the last); the rows
+    # fit worse than their variances allow (s > 1), so both covariances scale by the same s^2
     phi = [[1.0, 0.0], [1.0, 1.0], [1.0, 2.0], [1.0, 3.0]]
     y = [1.0, 3.0, 4.0, 8.0]
-    weighted = fit(phi, y, variances=[1.0, 1.0, 1.0, 4.0])
-    scaled = fit(phi[:3] + [[0.5, 1.5]], y[:3] + [4.0])
+    weighted = fit(phi, y, variances=[0.01, 0.01, 0.01, 0.04])
+    scaled = fit([[10.0, 0.0], [10.0, 10.0], [10.0, 20.0], [5.0, 15.0]], [10.0, 30.0, 40.0, 40.0])
+    assert weighted.normalised_rms > 1.0
     assert weighted.theta == pytest.approx(scaled.theta)
     assert weighted.covariance == pytest.approx(scaled.covariance)
+
+
+def test_a_weighted_fit_closer_than_its_variances_allow_keeps_their_covariance():
+    # the three rows above, each of variance 1: s^2 = 1/6 < 1 counts as 1, so the covariance is (X^T X)^-1:
+    # var b = 1/Sxx = 1/2, var a = 1/3 + 1/2 = 5/6, cov = -mean x / Sxx = -1/2; with variance 1/100 each,
+    # s^2 = (1/6) * 100 > 1 scales it as it comes: 100/6 * (X^T X)^-1 / 100
+    inverse = np.array([[5 / 6, -1 / 2], [-1 / 2, 1 / 2]])
+    close = fit([[1.0, 0.0], [1.0, 1.0], [1.0, 2.0]], [1.0, 3.0, 4.0], variances=[1.0, 1.0, 1.0])
+    assert close.covariance == pytest.approx(inverse)
+    assert close.normalised_rms == pytest.approx(math.sqrt(1 / 18))
+    loose = fit([[1.0, 0.0], [1.0, 1.0], [1.0, 2.0]], [1.0, 3.0, 4.0], variances=[0.01, 0.01, 0.01])
+    assert loose.covariance == pytest.approx(inverse / 6)
 
 
 def test_a_parameter_the_rows_do_not_determine_has_an_infinite_variance():

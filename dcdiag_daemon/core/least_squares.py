@@ -11,7 +11,11 @@ one at rest, and the plain fit would give them equal say.  The covariance of
 theta is (Phi^T W Phi)^-1 times the normalised residual variance s^2: s is 1
 when the rows fit as well as the channels' accuracies allow, and larger
 when they fit worse (a model error, a fault), which widens the intervals
-with it.  Directions of theta that the rows do not determine (a singular
+with it.  A weighted fit whose s comes out below 1 keeps s = 1: the rows'
+variances are partly bounds (the trapezoid's error, a rounding shared by
+many windows, counted in each), so a residual smaller than they allow says
+that they are generous on average, not that every reading is better than
+its accuracy; an unweighted fit (no variances) scales by s^2 as it comes.  Directions of theta that the rows do not determine (a singular
 value of the column-scaled Phi below ``RANK_RTOL`` of the largest) get an
 infinite variance on every parameter they involve, never a made-up number.
 """
@@ -109,6 +113,8 @@ def fit(regressors, values, variances=None) -> Fit:
     normalised = b - a @ theta
     dof = m - int(kept.sum())
     s2 = float(normalised @ normalised) / dof if dof > 0 else math.nan
+    if weighted:  # the variances are the least error the readings have: a closer fit narrows nothing
+        s2 = max(s2, 1.0)
     covariance = ((vt.T * inverse**2) @ vt) / np.outer(scale, scale) * s2
     undetermined = (np.abs(vt[~kept]) > 1e-6).any(axis=0)  # parameters in a null direction
     covariance[undetermined, :] = covariance[:, undetermined] = math.nan
