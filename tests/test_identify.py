@@ -140,6 +140,24 @@ def test_a_cruise_at_constant_speed_identifies_neither_j_nor_r_apart_from_ke():
     assert "J" not in result.identified() and "R" not in result.identified()
 
 
+def test_a_load_that_steps_while_the_command_is_held_leaves_j_and_kfr_unidentified():
+    # the "cruise" preset: six load levels within one held stretch, which gets one load.  The mechanical
+    # equation cannot fit that (before this verdict, kfr came out 4 times the truth inside an interval of
+    # +-37 %, and was written); the electrical one, which has no load, still gives R and kE
+    profile = load_profile(DRIVES / "z-axis.yaml")
+    trajectory = preset("cruise", profile)
+    (steps,) = simulated_steps(profile, trajectory, trajectory.duration, seed=5)
+    result = identify(steps, profile)
+    assert result.mechanical.normalised_rms > 3.0
+    for name in ("J", "kfr"):
+        e = result.estimate(name)
+        assert not e.identified and "the mechanical equation does not fit this log" in e.reason, e
+        assert name not in result.identified()
+    for name in ("R", "kE"):
+        assert result.estimate(name).identified
+        assert abs(result.estimate(name).value / getattr(profile.motor, name) - 1) <= TARGETS[name]
+
+
 def test_without_voltage_the_electrical_parameters_and_those_that_need_km_are_not_identified():
     profile = load_profile(X_AXIS)
     (steps,) = simulated_steps(profile, cnc(profile, 6.0), 6.0, seed=2)

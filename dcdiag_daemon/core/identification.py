@@ -56,8 +56,15 @@ carries that stretch's load for the share of its steps inside it.
 A parameter is *identified* when its 95 % interval is narrower than a
 quarter of its tolerance band on either side (``BAND_SHARE``: the bands
 ``calibrate`` draws serviceable drives from): a value less certain than
-that cannot tell a serviceable drive from the edge of its band.  Every
-other parameter is reported with the reason, and never written.
+that cannot tell a serviceable drive from the edge of its band.  And only
+when the fits it comes from describe the log: a fit whose residuals are
+more than ``MISFIT`` times what the rows' variances allow has a model
+error, not noise (a load that steps while the command is held, which the
+loads per stretch cannot follow, a fault, a drive the model does not
+describe).  Its intervals widen with the residual, but a model error biases
+the values themselves: on the "cruise" preset, six loads within one held
+stretch, kfr came out 4 to 11 times the truth inside an interval of +-37 %.
+Every other parameter is reported with the reason, and never written.
 """
 
 from __future__ import annotations
@@ -98,6 +105,10 @@ HELD = 1e-3
 QUADRATURE = 3
 """The mechanical fit's column of the current integral's quadrature error (kM/J)*c; the loads follow it."""
 FIRST_LOAD = QUADRATURE + 1
+MISFIT = 3.0
+"""A fit's normalised residual rms beyond which its equation does not describe the log (its parameters are
+not identified).  Noise alone leaves about 1 (below 1 on the simulator's cnc logs); over thousands of rows, 3
+is no chance but a model error (the "cruise" preset's load steps within one held stretch: 5 to 52)."""
 CORRELATED = 0.99
 """|correlation| of two estimates beyond which the log cannot tell them apart."""
 
@@ -458,6 +469,10 @@ def _estimates(profile: DriveProfile, electrical: Fit | None, mechanical: Fit, q
         kfr = b * j
         rel_k2 = cov_m[1, 1] / b**2 + rel_j2 - 2.0 * cov_m[0, 1] / (a * b) if b != 0.0 else math.inf
         values["kfr"] = (kfr, abs(kfr) * math.sqrt(rel_k2) if math.isfinite(rel_k2) and rel_k2 >= 0 else math.inf)
+    equations = {"electrical": electrical, "mechanical": mechanical, "mechanical (50 ms windows)": quadrature}
+    sources = {"R": ("electrical",), "kE": ("electrical",), "kM": ("electrical",),
+               "L": ("electrical", "mechanical (50 ms windows)"), "J": ("electrical", "mechanical"),
+               "kfr": ("electrical", "mechanical")}
     out = []
     for name in PARAMETERS:
         current = float(getattr(m, name))
@@ -468,11 +483,21 @@ def _estimates(profile: DriveProfile, electrical: Fit | None, mechanical: Fit, q
             continue
         value, se = values[name]
         half = float(z * se) if math.isfinite(se) else math.inf
-        ok = math.isfinite(value) and value > 0.0 and math.isfinite(half) and half <= limit * abs(value)
-        reason = "" if ok else _reason(name, value, half, limit, profile, electrical, mechanical,
-                                       largest_acceleration, largest_rate, steps)
+        misfit = next((_misfit(name, label, fitted) for label in sources[name]
+                       if (fitted := equations[label]) is not None and not fitted.normalised_rms <= MISFIT), "")
+        ok = (not misfit and math.isfinite(value) and value > 0.0 and math.isfinite(half)
+              and half <= limit * abs(value))
+        reason = "" if ok else misfit or _reason(name, value, half, limit, profile, electrical, mechanical,
+                                                 largest_acceleration, largest_rate, steps)
         out.append(Estimate(name, value, half, current, ok, reason))
     return out
+
+
+def _misfit(name: str, label: str, result: Fit) -> str:
+    return (f"{name}: the {label} equation does not fit this log: its residual rms is {result.normalised_rms:.3g} "
+            f"times what the channels' accuracies allow (identify needs at most {MISFIT:g}); a load that changes "
+            "while the command is held (each stretch of held command gets one load), a fault, or a drive the "
+            "model does not describe; record a move whose load changes only where the command does")
 
 
 def _without_quadrature(electrical: Fit, mechanical: Fit, step: float) -> tuple[float, float]:

@@ -15,9 +15,10 @@ with it.  A weighted fit whose s comes out below 1 keeps s = 1: the rows'
 variances are partly bounds (the trapezoid's error, a rounding shared by
 many windows, counted in each), so a residual smaller than they allow says
 that they are generous on average, not that every reading is better than
-its accuracy; an unweighted fit (no variances) scales by s^2 as it comes.  Directions of theta that the rows do not determine (a singular
-value of the column-scaled Phi below ``RANK_RTOL`` of the largest) get an
-infinite variance on every parameter they involve, never a made-up number.
+its accuracy; an unweighted fit (no variances) scales by s^2 as it comes.
+Directions of theta that the rows do not determine (a singular value of the
+column-scaled Phi below ``RANK_RTOL`` of the largest) get an infinite
+variance on every parameter they involve, never a made-up number.
 """
 
 from __future__ import annotations
