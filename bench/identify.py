@@ -13,6 +13,10 @@ a log carries it, on W processes (default 2) at nice 10: per parameter the
 mean and largest error, the share within the issue's target (R, kE = kM
 +-3 %, L, J, kfr +-10 %), the median 95 % half-width and the share of runs
 whose 95 % interval holds the true value (target >= 90 %).
+
+``--cruise``: each motor's "cruise" preset, its held stretch alone (one
+speed: J must come out not identifiable) and whole (six loads within one
+held stretch: the mechanical fit's misfit).
 """
 
 from __future__ import annotations
@@ -138,6 +142,32 @@ def accuracy(runs: int, workers: int, seed: int = 0) -> list[str]:
     return lines
 
 
+def cruise(seed: int = 5) -> list[str]:
+    """Each motor's "cruise" preset identified twice: its held stretch alone (from 0.5 s after the ramp to the
+    stop: one speed, six loads) and whole (with the ramps): what is written, J's verdict, the fits' residuals."""
+    lines = ["| motor | log | mechanical residual / allowed | written by --write | J |", "|---|---|---|---|---|"]
+    for profile in motors():
+        trajectory = preset("cruise", profile)
+        n = int(round(trajectory.duration / profile.step))
+        tel = DriveSimulator(profile, trajectory, seed=seed).run(n)
+        whole = Steps(tel.time, quantised(tel.current[0], RESOLUTION["current"]),
+                      quantised(tel.speed[0], RESOLUTION["speed"]), tel.planned_speed,
+                      quantised(tel.voltage[0], RESOLUTION["voltage"]), np.ones(n, dtype=bool))
+        held = np.nonzero(np.isclose(tel.planned_speed, profile.nominal_speed))[0]
+        cut = slice(held[0] + int(round(0.5 / profile.step)), held[-1])
+        stretch = Steps(*(getattr(whole, f)[cut] for f in ("time", "current", "speed", "planned_speed", "voltage",
+                                                           "continuous")))
+        for label, steps in ((f"held {len(stretch) * profile.step:.1f} s", stretch),
+                             (f"whole {len(whole) * profile.step:.1f} s", whole)):
+            found = identify(steps, profile, SIGNALS)
+            j = found.estimate("J")
+            why = j.reason.removeprefix("J: ").split(":")[0]
+            verdict = "identified" if j.identified else f"NOT identifiable: {why}"
+            lines.append(f"| {profile.name} | {label} | {found.mechanical.normalised_rms:.2f} | "
+                         f"{', '.join(sorted(found.identified())) or 'nothing'} | {verdict} |")
+    return lines
+
+
 def detection(runs: int) -> list[str]:
     """The detection table of the true x axis against that of a profile 30 % off, identified and recalibrated."""
     from dcdiag_daemon.core.calibration import calibrate
@@ -172,11 +202,15 @@ if __name__ == "__main__":
     parser.add_argument("--accuracy", action="store_true", help="seeded runs per motor: docs/identify.md's table")
     parser.add_argument("--runs", type=int, default=100, metavar="N", help="seeded runs per motor (default 100)")
     parser.add_argument("--workers", type=int, default=2, metavar="W", help="processes, at nice 10 (default 2)")
+    parser.add_argument("--cruise", action="store_true", help="the cruise preset per motor: docs/identify.md's "
+                        "cruise table")
     parser.add_argument("--detection", type=int, metavar="N", help="calibrate's N runs for the true and the "
                         "identified profile: the detection tables of docs/identify.md")
     args = parser.parse_args()
     if args.detection:
         print("\n".join(detection(args.detection)))
+    elif args.cruise:
+        print("\n".join(cruise()))
     elif args.accuracy:
         started = time.perf_counter()
         print("\n".join(accuracy(args.runs, args.workers)))
