@@ -10,7 +10,7 @@ figures of docs/identify.md, N seeded runs (default 100, issue 18's count)
 of 30 s of cnc for each of five motors (the three example profiles and two
 of other sizes), the telemetry quantised to the shipped DBC's resolution as
 a log carries it, on W processes (default 2) at nice 10: per parameter the
-mean and largest error, the share within the issue's target (R, kE = kM
+mean error and its range, the share within the issue's target (R, kE = kM
 +-3 %, L, J, kfr +-10 %), the median 95 % half-width and the share of runs
 whose 95 % interval holds the true value (target >= 90 %).
 
@@ -117,13 +117,16 @@ def _nice() -> None:
 
 
 def accuracy(runs: int, workers: int, seed: int = 0) -> list[str]:
-    lines = ["| motor | parameter | mean error | largest error | within target | median 95 % half-width "
+    lines = ["| motor | parameter | mean error | error range | within target | median 95 % half-width "
              "| 95 % interval holds the truth |", "|---|---|---|---|---|---|---|"]
     profiles = motors()
     tasks = [(i, list(range(seed + first, seed + min(first + BATCH, runs))))
-             for i in range(len(profiles)) for first in range(0, runs, BATCH)]
+             for first in range(0, runs, BATCH) for i in range(len(profiles))]  # the motors abreast
+    results = []
     with ProcessPoolExecutor(max_workers=workers, initializer=_nice) as pool:
-        results = list(pool.map(_identify_batch, tasks))
+        for (i, seeds), batch in zip(tasks, pool.map(_identify_batch, tasks)):
+            results.append(batch)
+            print(f"{profiles[i].name}: seeds {seeds[0]}-{seeds[-1]} done", file=sys.stderr, flush=True)
     missed = []
     for i, profile in enumerate(profiles):
         found = [one for (index, _), batch in zip(tasks, results) if index == i for one in batch]
@@ -134,7 +137,8 @@ def accuracy(runs: int, workers: int, seed: int = 0) -> list[str]:
             held = float(np.mean(np.abs(err) <= half))
             if held < COVERAGE_TARGET:
                 missed.append(f"{profile.name} {p} ({100 * held:.0f} %)")
-            lines.append(f"| {profile.name} | {p} | {100 * err.mean():+.2f} % | {100 * np.abs(err).max():.2f} % | "
+            lines.append(f"| {profile.name} | {p} | {100 * err.mean():+.2f} % | {100 * err.min():+.2f} to "
+                         f"{100 * err.max():+.2f} % | "
                          f"{np.mean(np.abs(err) <= TARGETS[p]) * 100:.0f} % | {100 * np.median(half):.3g} % | "
                          f"{100 * held:.0f} % |")
     lines.append(f"\n{runs} runs per motor; the interval holds the truth in fewer than {100 * COVERAGE_TARGET:.0f} % "
