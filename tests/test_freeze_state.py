@@ -86,7 +86,8 @@ def test_containers_a_new_detector_may_keep_go_and_come_back():
     from dcdiag_daemon.core.decision import FaultKind
 
     drive = Pipeline(PROFILES, 0.0).drives[0]
-    kept = {"ring": deque([1.0, math.inf], maxlen=3), "kinds": {FaultKind.FLUX}, "pair": (0.5, None)}
+    kept = {"ring": deque([1.0, math.inf], maxlen=3), "kinds": {FaultKind.FLUX}, "pair": (0.5, None),
+            "raised": deque([None, FaultKind.RESISTANCE]), "mixed": [2.0, [FaultKind.FLUX]]}  # not plain values only
     drive.malformed.update(Counter(dlc=2))
     drive.malformed["kept"] = kept
     state = json.loads(json.dumps(capture(drive)))

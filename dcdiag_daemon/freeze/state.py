@@ -42,12 +42,14 @@ import importlib
 import inspect
 import sys
 from collections import deque
+from collections.abc import Iterable
 from typing import Any
 
 from ..errors import DataError
 
 PACKAGE = "dcdiag_daemon"
 _PLAIN = frozenset((bool, int, float, str))
+_PLAIN_OR_NONE = _PLAIN | {type(None)}
 
 
 class StateMismatch(DataError, ValueError):
@@ -72,19 +74,31 @@ def restore(root: object, state: Any) -> None:
         raise StateMismatch(f"drive: the state is of {kind}, not of {type(root).__qualname__}")
 
 
-def _attribute_names(obj: object) -> list[str]:
-    names = getattr(type(obj), "__mypyc_attrs__", None)
-    if names is None:
-        names = list(vars(obj))
+def _is_configuration(cls: type) -> bool:
+    """Whether objects of ``cls`` are immutable values from the profile: the replay's drive has the same ones."""
+    if issubclass(cls, frozenset) or (issubclass(cls, tuple) and cls is not tuple):
+        return True
+    params = getattr(cls, "__dataclass_params__", None)
+    return params is not None and params.frozen
+
+
+def _package_object(cls: type) -> tuple[str, list[str] | None] | None:
+    """A class of the package whose objects are kept attribute by attribute: its name and, compiled, its
+    attributes' names (a plain-Python object's are its own: ``vars``); None for a class from elsewhere."""
+    if not cls.__module__.startswith(PACKAGE + ".") or issubclass(cls, type):
+        return None
+    names = getattr(cls, "__mypyc_attrs__", None)
+    return f"{cls.__module__}:{cls.__qualname__}", None if names is None else _own(names)
+
+
+def _own(names: Iterable[str]) -> list[str]:
     return [n for n in names if not n.startswith("__")]
 
 
-def _is_configuration(value: object) -> bool:
-    """Immutable values from the profile: the replay's drive has the same ones."""
-    if isinstance(value, frozenset) or (isinstance(value, tuple) and type(value) is not tuple):
-        return True
-    params = getattr(type(value), "__dataclass_params__", None)
-    return params is not None and params.frozen
+# What depends on an object's class only, looked up once per class: a checkpoint of every drive
+# every second walks the same few classes over and over.
+_CONFIGURATION: dict[type, bool] = {}
+_PACKAGE_OBJECTS: dict[type, tuple[str, list[str] | None] | None] = {}
 
 
 class _Capture:
@@ -99,47 +113,62 @@ class _Capture:
         return n
 
     def value(self, value: object, where: str) -> Any:
-        if value is None or type(value) in _PLAIN:
+        cls = type(value)
+        if value is None or cls in _PLAIN:
             return value
+        if id(value) in self.seen:
+            return {"ref": self.seen[id(value)]}
+        # the containers of exact types first: neither enums nor plain values, and most of what is walked
+        if type(value) is list:
+            n = self._number(value)
+            return {"#": n, "list": self._items(value, where)}
+        if type(value) is deque:
+            n = self._number(value)
+            return {"#": n, "deque": self._items(value, where), "maxlen": value.maxlen}
+        if type(value) is tuple:
+            return {"tuple": [self.value(v, f"{where}[{i}]") for i, v in enumerate(value)]}
         if isinstance(value, enum.Enum):
             return {"enum": _class_name(value), "name": value.name}
         if isinstance(value, (bool, int, float, str)):
             return _plain(value)
-        if id(value) in self.seen:
-            return {"ref": self.seen[id(value)]}
-        if type(value) is list:
-            n = self._number(value)
-            if all(v is None or type(v) in _PLAIN for v in value):  # a ring of floats, most often: as it is
-                return {"#": n, "list": list(value)}
-            return {"#": n, "list": [self.value(v, f"{where}[{i}]") for i, v in enumerate(value)]}
-        if type(value) is deque:
-            n = self._number(value)
-            return {"#": n, "deque": [self.value(v, f"{where}[{i}]") for i, v in enumerate(value)],
-                    "maxlen": value.maxlen}
-        if type(value) is tuple:
-            return {"tuple": [self.value(v, f"{where}[{i}]") for i, v in enumerate(value)]}
         if isinstance(value, set):
             return {"set": [self.value(v, f"{where} item") for v in value]}
         if isinstance(value, dict):
             n = self._number(value)
             return {"#": n, "dict": [[self.value(k, f"{where} key"), self.value(v, f"{where}[{k!r}]")]
                                      for k, v in value.items()]}
-        cls = type(value)
-        if not cls.__module__.startswith(PACKAGE + ".") or callable(value) or isinstance(value, type):
+        try:
+            kept = _PACKAGE_OBJECTS[cls]
+        except KeyError:
+            kept = _PACKAGE_OBJECTS[cls] = _package_object(cls)
+        if kept is None or callable(value):
             raise TypeError(f"{where}: a {cls.__module__}.{cls.__qualname__} cannot be kept in a freeze file's "
                             f"state header (expected numbers, strings, containers or objects of {PACKAGE})")
+        name, names = kept
         n = self._number(value)
         attrs = {}
-        for name in _attribute_names(value):
+        configuration = _CONFIGURATION
+        for attribute in names if names is not None else _own(vars(value)):
             try:
-                item = getattr(value, name)
+                item = getattr(value, attribute)
             except AttributeError:  # declared, never set
                 continue
-            if item is None or type(item) in _PLAIN:
-                attrs[name] = item
-            elif not _is_configuration(item):
-                attrs[name] = self.value(item, f"{where}.{name}")
-        return {"#": n, "object": _class_name(value), "attrs": attrs}
+            kind = type(item)
+            if item is None or kind in _PLAIN:
+                attrs[attribute] = item
+                continue
+            try:
+                skip = configuration[kind]
+            except KeyError:
+                skip = configuration[kind] = _is_configuration(kind)
+            if not skip:
+                attrs[attribute] = self.value(item, f"{where}.{attribute}")
+        return {"#": n, "object": name, "attrs": attrs}
+
+    def _items(self, values: list | deque, where: str) -> list:
+        if _PLAIN_OR_NONE.issuperset(map(type, values)):  # a ring of floats, most often: as it is
+            return list(values)
+        return [self.value(v, f"{where}[{i}]") for i, v in enumerate(values)]
 
 
 def _plain(value: object) -> Any:
