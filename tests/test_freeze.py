@@ -124,6 +124,7 @@ def test_a_file_per_raise_complete_under_its_own_name(tmp_path):
     frames = bus_frames(6)
     [name] = record(recorder, frames, [T0 + 3.0])
     assert name == "freeze/20261213T135323.000Z_x-axis_unidentifiable.log"
+    recorder.writer.wait()  # the file is written on the writer thread: compiled, the test came first
     path = tmp_path / name
     sent = [f for f in mine(frames, 1) if T0 + 1.0 <= f[0] <= T0 + 4.0]
     same(read_back(path), sent)
