@@ -25,7 +25,7 @@ from dcdiag_daemon.core import judging
 from dcdiag_daemon.core.calibration_runs import RunSpec
 from dcdiag_daemon.core.fault_cases import FaultCase
 from dcdiag_daemon.core.criterion import Criterion
-from dcdiag_daemon.core.decision import Debouncer, FaultKind, Judgement, Transition
+from dcdiag_daemon.core.decision import ANY_CONDITION, Debouncer, FaultKind, Judgement, PlanConditions, Transition
 from dcdiag_daemon.core.diagnosis import DriveDiagnosis
 from dcdiag_daemon.core.faults import parse_fault
 from dcdiag_daemon.core.profile import DecisionSettings, Tolerances
@@ -96,6 +96,34 @@ def test_debounce_transitions_are_the_debouncers(failed, s):
             live_clear.append(i)
     raised, cleared = judging.debounce(np.array(failed, dtype=bool), s)
     assert raised.tolist() == live_raise and cleared.tolist() == live_clear
+
+
+conditions_st = st.sampled_from([0, 1, 2, 4, 3, ANY_CONDITION])
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.tuples(st.booleans(), conditions_st), max_size=120), settings_st)
+def test_debounce_with_conditions_is_the_debouncer(steps, s):
+    d = Debouncer(s)
+    live_raise, live_clear = [], []
+    for i, (f, condition) in enumerate(steps):
+        t = d.update(Judgement(not f, 0.0, "", condition))
+        if t is Transition.RAISE:
+            live_raise.append(i)
+        elif t is Transition.CLEAR:
+            live_clear.append(i)
+    failed = np.array([f for f, _ in steps], dtype=bool)
+    raised, cleared = judging.debounce(failed, s, np.array([c for _, c in steps], dtype=np.int64))
+    assert raised.tolist() == live_raise and cleared.tolist() == live_clear
+
+
+def test_plan_conditions_of_a_run_are_the_detectors():
+    profile = make_profile()
+    live = PlanConditions(profile)
+    planned = calibration_runs.run_trajectory(profile, 2.0).planned_speed(2000, profile.step)
+    expected = [live.of(planned[max(k - 1, 0)], planned[k]) for k in range(planned.size)]
+    assert judging.plan_conditions(live, planned).tolist() == expected
+    assert len(set(expected)) == 6  # the cnc cycle holds every motion in both bands
 
 
 def test_debounce_by_hand_with_a_clear_shorter_than_the_window():
@@ -216,10 +244,14 @@ def test_vectorised_judging_raises_when_the_live_daemon_raises():
     for run in range(4):
         live = _live_events(profile, telemetry, run)
         raised, cleared = judging.raise_times(criterion, profile.decision, telemetry.time, telemetry.speed[run],
-                                          telemetry.planned_speed)
+                                              telemetry.planned_speed, PlanConditions(profile))
         assert (raised.tolist(), cleared.tolist()) == live
         n_raises, n_clears = n_raises + len(live[0]), n_clears + len(live[1])
-    assert (n_raises, n_clears) == (4, 3)  # raises and clears on three runs: the comparison is not vacuous
+    # raises and clears on three runs: the comparison is not vacuous.  The two dropouts raise once: the
+    # first shows in the first ramp (the plan speeding up); the cruise, the slowing down and the feed
+    # after it are no evidence that it is gone, the second comes in the feed, and the feed's passes
+    # after the second clear it (a clear needs evidence where the fault showed, core.decision).
+    assert (n_raises, n_clears) == (3, 2)
 
 
 def test_a_calibration_batch_times_detection_as_the_live_daemon():

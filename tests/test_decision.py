@@ -6,10 +6,10 @@ import cantools
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dcdiag_daemon.core.decision import Debouncer, FaultKind, Judgement, Transition
+from dcdiag_daemon.core.decision import ANY_CONDITION, Debouncer, FaultKind, Judgement, PlanConditions, Transition
 from dcdiag_daemon.core.profile import DecisionSettings
 
-from .conftest import DRIVES
+from .conftest import DRIVES, make_profile
 
 GOOD, BAD, SKIP = Judgement(True, 0.5), Judgement(False, -1.0), Judgement(None, math.nan)
 
@@ -32,12 +32,13 @@ def test_failures_that_leave_the_window_do_not_count():
     assert not d.active
 
 
-def test_clears_only_after_a_run_of_good_steps():
-    d = Debouncer(DecisionSettings(window=2, raise_count=2, clear_count=3))
+def test_clears_only_after_enough_good_steps_with_no_confirming_failure_among_them():
+    d = Debouncer(DecisionSettings(window=3, raise_count=2, clear_count=3))
     assert feed(d, [BAD, BAD]) == [None, Transition.RAISE]
-    # a failure inside the run restarts it
-    assert feed(d, [GOOD, GOOD, BAD, GOOD, GOOD]) == [None] * 5
-    assert feed(d, [GOOD]) == [Transition.CLEAR]
+    # a failure that confirms the fault (the window holds two again) restarts the count
+    assert feed(d, [GOOD, BAD, GOOD, GOOD]) == [None] * 4
+    # a lone failure (one in the window) does not: GOOD GOOD, BAD, GOOD makes three
+    assert feed(d, [BAD, GOOD]) == [None, Transition.CLEAR]
     assert not d.active
 
 
@@ -78,19 +79,22 @@ def reference_transitions(decision, passes):
     """The decision rule written out over the whole sequence of judged steps, by index.
 
     Raise at step i when, counting only steps after the last clear, at least
-    raise_count of the last window steps failed; clear when the last
-    clear_count steps, all after the raise, passed.
+    raise_count of the last window steps failed; a failure while raised at
+    which that holds again confirms the fault; clear when clear_count steps
+    after the raise and after the last confirming failure passed.
     """
-    out, active, since = [], False, 0  # since: the first step that counts (after the last clear / raise)
+    out, active, since, confirmed = [], False, 0, 0  # since: the first step that counts (after the last clear)
     for i, passed in enumerate(passes):
+        counted = passes[max(since, i - decision.window + 1): i + 1]
+        holds = counted.count(False) >= decision.raise_count
         if not active:
-            counted = passes[max(since, i - decision.window + 1): i + 1]
-            if counted.count(False) >= decision.raise_count:
+            if holds:
                 out.append((i, Transition.RAISE))
-                active, since = True, i + 1
+                active, confirmed = True, i
         else:
-            run = passes[since: i + 1]
-            if len(run) >= decision.clear_count and all(run[-decision.clear_count:]):
+            if not passed and holds:
+                confirmed = i
+            if passes[confirmed + 1: i + 1].count(True) >= decision.clear_count:
                 out.append((i, Transition.CLEAR))
                 active, since = False, i + 1
     return out
@@ -120,3 +124,46 @@ def test_every_setting_decides_by_the_rule_and_raises_only_on_failures_after_the
             assert failures_since_clear >= decision.raise_count
         else:
             last_clear = i
+
+
+RAMP, CRUISE = 1, 2  # two conditions, as a detector names them (bits)
+
+
+def test_a_fault_seen_in_ramps_clears_only_on_passing_ramps():
+    d = Debouncer(DecisionSettings(window=4, raise_count=2, clear_count=3))
+    bad_ramp, good_ramp, good_cruise = Judgement(False, 0.0, "", RAMP), Judgement(True, 0.0, "", RAMP), \
+        Judgement(True, 0.0, "", CRUISE)
+    assert feed(d, [bad_ramp, bad_ramp]) == [None, Transition.RAISE]
+    # a cruise passes, a thousand steps long: no evidence, the fault stays; nor does it break a run of ramps
+    assert feed(d, [good_cruise] * 1000) == [None] * 1000
+    # the next move fails again: two failures in the window confirm the fault, the count starts afresh
+    assert feed(d, [good_ramp, good_ramp, bad_ramp, bad_ramp]) == [None] * 4
+    assert feed(d, [good_ramp, good_cruise, good_ramp, good_cruise]) == [None] * 4
+    assert feed(d, [good_ramp]) == [Transition.CLEAR]  # the third passing ramp step after the confirming failure
+
+
+def test_a_failure_while_active_adds_its_condition_and_a_pass_of_condition_0_is_no_evidence():
+    d = Debouncer(DecisionSettings(window=2, raise_count=1, clear_count=2))
+    good_cruise, nothing = Judgement(True, 0.0, "", CRUISE), Judgement(True, 0.0, "", 0)
+    assert feed(d, [Judgement(False, 0.0, "", RAMP), Judgement(False, 0.0, "", CRUISE)]) == [Transition.RAISE, None]
+    assert feed(d, [nothing] * 50) == [None] * 50
+    assert feed(d, [good_cruise, good_cruise]) == [None, Transition.CLEAR]
+
+
+def test_a_fault_carried_over_without_a_failure_clears_on_any_pass_but_one_of_condition_0():
+    d = Debouncer(DecisionSettings(window=2, raise_count=1, clear_count=2))
+    d.active = True  # as DriveDiagnosis.carry_over sets it
+    assert feed(d, [Judgement(True, 0.0, "", 0), Judgement(True, 0.0, "", CRUISE),
+                    Judgement(True, 0.0, "", ANY_CONDITION)]) == [None, None, Transition.CLEAR]
+
+
+def test_the_plans_condition_by_hand():
+    # Isermann's motor: kM I_max / J = 0.33 * 8 / 1.92e-3 = 1375 rad/s^2; 5 % of it over T = 1 ms is a
+    # change of 0.06875 rad/s per step; the band splits at 75 rad/s (half of the nominal 150)
+    c = PlanConditions(make_profile())
+    assert c.steady_change == 0.06875 and c.high_speed == 75.0
+    assert c.of(10.0, 10.06) == 1 << 0  # steady, low
+    assert c.of(80.0, 80.07) == 1 << 3  # speeding up, high
+    assert c.of(-80.0, -80.07) == 1 << 3  # |omega*| rises: speeding up backwards
+    assert c.of(10.0, 9.93) == 1 << 4  # slowing down, low
+    assert c.of(math.nan, 100.0) == 1 << 1  # a plan not known before: steady

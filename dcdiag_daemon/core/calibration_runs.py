@@ -19,9 +19,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .criterion import Criterion
+from .decision import PlanConditions
 from .fault_cases import FaultCase
 from .faults import Fault
-from .judging import debounce, judge, window_counts, window_threshold
+from .judging import debounce, judge, plan_conditions, window_counts, window_threshold
 from .profile import DriveProfile, MotorParameters, Tolerances
 from .simulator import DriveSimulator
 from .trajectory import Trajectory, preset
@@ -109,6 +110,7 @@ def simulate_batch(batch: Batch, report: Callable[[int], None] | None = None) ->
     criterion = Criterion.from_profile(profile)
     judged, values = judge(criterion, speed, planned)
     del speed
+    conditions = plan_conditions(PlanConditions(profile), planned)
     t_all = np.arange(batch.steps) * profile.step
     settings = profile.decision
     out = []
@@ -126,7 +128,7 @@ def simulate_batch(batch: Batch, report: Callable[[int], None] | None = None) ->
             c_time = float(t[first + hit[0]]) if hit.size else math.nan
         result = RunResult(spec.case, onset, c, c_before, c_time, int(v.size), int(np.isneginf(v).sum()))
         if batch.gamma is not None:
-            raised, cleared = debounce(v <= batch.gamma, settings)
+            raised, cleared = debounce(v <= batch.gamma, settings, conditions[judged[i]])
             raised_t, cleared_t = t[raised], t[cleared]
             before = raised_t < onset
             if spec.fault is None:

@@ -3,10 +3,12 @@
 The live path judges one step at a time (``Criterion.evaluate`` and the
 ``Debouncer`` of ``core.decision``); calibration judges thousands of runs of
 thousands of steps, so it does the same on arrays: the eq. 19 verdicts of
-``core.criterion_arrays.evaluate_array``, the m-of-n raise and n-in-a-row clear over the
-judged steps (``debounce``), and the search for c_run, the least gamma at
-which a run raises (``window_threshold``).  ``tests/test_calibration.py``
-checks these against the step-by-step objects.
+``core.criterion_arrays.evaluate_array``, the plan's condition of each step
+(``plan_conditions``, as ``PlanConditions`` gives it), the m-of-n raise and
+n-informative-in-a-row clear over the judged steps (``debounce``), and the
+search for c_run, the least gamma at which a run raises
+(``window_threshold``).  ``tests/test_calibration.py`` checks these against
+the step-by-step objects.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 
 from .criterion import Criterion, Verdict
 from .criterion_arrays import evaluate_array, previous_plan
+from .decision import ANY_CONDITION, PlanConditions
 from .profile import DecisionSettings
 
 
@@ -30,6 +33,16 @@ def judge(criterion: Criterion, speed: np.ndarray, planned: np.ndarray) -> tuple
     planned = np.asarray(planned, dtype=float)
     verdicts, values = evaluate_array(criterion, speed, planned, previous_plan(planned))
     return verdicts <= Verdict.STALLED, values
+
+
+def plan_conditions(conditions: PlanConditions, planned: np.ndarray) -> np.ndarray:
+    """The condition (its bit) of each step of a run planned ``planned`` (steps,): ``PlanConditions.of``
+    with the previous step's plan, the first step's its own (as the live detector has it)."""
+    planned = np.asarray(planned, dtype=float)
+    change = np.abs(planned) - np.abs(previous_plan(planned))
+    motion = np.where(change >= conditions.steady_change, 1, np.where(change <= -conditions.steady_change, 2, 0))
+    band = (np.abs(planned) >= conditions.high_speed).astype(np.int64)
+    return np.left_shift(1, 2 * motion + band).astype(np.int64)
 
 
 def window_counts(below: np.ndarray, window: int) -> np.ndarray:
@@ -77,46 +90,60 @@ def window_threshold(values: np.ndarray, window: int, raise_count: int, first: i
     return float(candidates[high])
 
 
-def debounce(failed: np.ndarray, settings: DecisionSettings) -> tuple[np.ndarray, np.ndarray]:
+def debounce(failed: np.ndarray, settings: DecisionSettings,
+             conditions: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(raise positions, clear positions) of the ``Debouncer`` over consecutive judged steps.
 
     Raise at the first position where at least raise_count of the last
     window judged steps failed, counting only steps after the last clear
-    (a clear forgives the window's failures), the fault inactive; clear at
-    the first position, later than the raise, that ends clear_count passes
-    in a row counted after the raise.  Exactly ``Debouncer.update`` without
-    resets.
+    (a clear forgives the window's failures), the fault inactive.  A failure
+    while active where the window again holds raise_count failures confirms
+    the fault.  Clear at the first position that ends clear_count
+    informative passes counted after the raise and after the last
+    confirming failure.  A pass is informative where its condition shares a
+    bit with those of the raise window's failures and of the confirming
+    failures before it (``conditions``, one int per step; None: every step
+    ``ANY_CONDITION``).  Exactly ``Debouncer.update`` without resets.
     """
     failed = np.asarray(failed, dtype=bool)
     n = failed.size
-    index = np.arange(n)
-    last_failure = np.maximum.accumulate(np.where(failed, index, -1)) if n else index
-    passes_in_a_row = index - last_failure
+    condition = np.full(n, ANY_CONDITION, dtype=np.int64) if conditions is None else np.asarray(conditions,
+                                                                                               dtype=np.int64)
     raises, clears = [], []
     position = 0
     while position < n:
         # the window's counts from this position on: a count of 0 for the steps before it
-        hits = np.flatnonzero(window_counts(failed[position:], settings.window) >= settings.raise_count)
+        counts = window_counts(failed[position:], settings.window)
+        hits = np.flatnonzero(counts >= settings.raise_count)
         if hits.size == 0:
             break
         raised = position + int(hits[0])
         raises.append(raised)
-        after = raised + 1
-        ok = (passes_in_a_row[after:] >= settings.clear_count) & (index[after:] - raised >= settings.clear_count)
-        hits = np.flatnonzero(ok)
+        first = max(position, raised - settings.window + 1)
+        at_raise = np.bitwise_or.reduce(np.where(failed[first:raised + 1], condition[first:raised + 1], 0))
+        active = slice(raised, n)
+        confirming = failed[active] & (counts[raised - position:] >= settings.raise_count)
+        shown = np.where(confirming, condition[active], 0)
+        shown[0] = at_raise
+        known = np.bitwise_or.accumulate(shown)  # the conditions known at each step from the raise on
+        cond = condition[active]
+        informative = ~failed[active] & np.where(known != 0, (cond & known) != 0, cond != 0)
+        counted = np.cumsum(informative)
+        last_confirmed = np.maximum.accumulate(np.where(confirming, np.arange(n - raised), 0))
+        hits = np.flatnonzero(counted - counted[last_confirmed] >= settings.clear_count)
         if hits.size == 0:
             break
-        cleared = after + int(hits[0])
+        cleared = raised + int(hits[0])
         clears.append(cleared)
         position = cleared + 1
     return np.array(raises, dtype=np.int64), np.array(clears, dtype=np.int64)
 
 
 def raise_times(criterion: Criterion, settings: DecisionSettings, time: np.ndarray, speed: np.ndarray,
-                planned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                planned: np.ndarray, conditions: PlanConditions) -> tuple[np.ndarray, np.ndarray]:
     """(raise times, clear times) of the eq. 19 detector over one run's steps, as the daemon has them."""
     judged, values = judge(criterion, speed, planned)
     t = np.asarray(time)[judged]
-    raised, cleared = debounce(values[judged] <= criterion.gamma, settings)
+    raised, cleared = debounce(values[judged] <= criterion.gamma, settings,
+                               plan_conditions(conditions, planned)[judged])
     return t[raised], t[cleared]
-

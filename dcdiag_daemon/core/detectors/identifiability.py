@@ -1,11 +1,17 @@
-"""Eq. 19 as a detector: det(A~_k)^n * det C > gamma for each judged step."""
+"""Eq. 19 as a detector: det(A~_k)^n * det C > gamma for each judged step.
+
+Each judgement carries the plan's condition (``PlanConditions``): eq. 19 sees
+a drive that does not follow its plan, and what the plan asked (to speed up,
+to hold, to slow down; at speed or below) is where a failure showed and where
+a pass is evidence that the fault is gone.
+"""
 
 from __future__ import annotations
 
 from typing import Final
 
 from ..criterion import Criterion, Verdict
-from ..decision import FaultKind, Judgement
+from ..decision import FaultKind, Judgement, PlanConditions
 from ..estimator import StateEstimator
 from ..profile import DriveProfile
 from ..sample import Sample
@@ -26,6 +32,7 @@ class IdentifiabilityDetector(Detector):
         self._gamma = self.criterion.gamma
         self._planned_before: float | None = None  # omega*(k), from the step before
         self._estimator = estimator if profile.judges_estimate else None
+        self._conditions = PlanConditions(profile)
 
     def judge(self, sample: Sample) -> Judgement:
         planned = sample.planned_speed
@@ -33,11 +40,13 @@ class IdentifiabilityDetector(Detector):
         estimator = self._estimator
         if estimator is not None and estimator.valid:
             speed = estimator.speed
-        verdict, value = self.criterion.evaluate(speed, planned, self._planned_before)
+        before = self._planned_before
+        verdict, value = self.criterion.evaluate(speed, planned, before)
         self._planned_before = planned
         if not _JUDGED[verdict]:
             return Judgement(None, value, REASONS[verdict])
-        return Judgement(value > self._gamma, value, REASONS[verdict])
+        condition = self._conditions.of(planned if before is None else before, planned)
+        return Judgement(value > self._gamma, value, REASONS[verdict], condition)
 
     def threshold(self) -> float:
         """gamma: a judged step passes above it."""

@@ -6,7 +6,7 @@ import math
 from math import isnan
 from typing import Final
 
-from ..decision import FaultKind, Judgement
+from ..decision import FaultKind, Judgement, PlanConditions
 from ..profile import DriveProfile
 from ..sample import Sample
 from . import Detector
@@ -19,7 +19,9 @@ class LimitDetector(Detector):
 
     A reading counts as beyond the limit only when it is beyond it by more
     than its channel's accuracy h (eq. 8): a drive working at its current
-    limit reads up to (1 + h) times it, and that is no fault.
+    limit reads up to (1 + h) times it, and that is no fault.  Each judgement
+    carries the plan's condition (``PlanConditions``): a current beyond its
+    limit in the ramps is not undone by a cruise within it.
     """
 
     kind = FaultKind.LIMIT_EXCEEDED
@@ -28,9 +30,13 @@ class LimitDetector(Detector):
         lim, h = profile.limits, profile.accuracy
         self._inverse = (1.0 / (lim.current * (1.0 + h.current)), 1.0 / lim.voltage,
                          1.0 / (lim.speed * (1.0 + h.speed)))
+        self._conditions = PlanConditions(profile)
+        self._planned_before = math.nan  # omega*(k), from the step before; nan after a gap
 
     def judge(self, sample: Sample) -> Judgement:
         i, u, w = self._inverse
+        planned, before = sample.planned_speed, self._planned_before
+        self._planned_before = planned
         current, speed = abs(sample.current) * i, abs(sample.speed) * w
         if isnan(current) or isnan(speed):
             return INVALID
@@ -38,11 +44,12 @@ class LimitDetector(Detector):
         voltage = sample.voltage  # nan where the layout carries none
         if not isnan(voltage):
             worst = max(worst, abs(voltage) * u)
-        return Judgement(worst <= 1.0, worst, "")
+        return Judgement(worst <= 1.0, worst, "", self._conditions.of(planned if isnan(before) else before, planned))
 
     def threshold(self) -> float:
         """1: a step fails where a reading is beyond its limit (with the channel's accuracy)."""
         return 1.0
 
     def reset(self) -> None:
-        """Each step stands alone."""
+        """Each step stands alone but for the plan's condition, which needs the step before."""
+        self._planned_before = math.nan

@@ -12,6 +12,13 @@ from the example drives.  The value reported is the sum over the threshold
 (> 1 fails).  What it sees: a reading that leaves the model (a sensor's gain,
 offset, a stuck or dropped reading) and a drive that leaves it (a jam, a
 parameter far outside the bands); it does not say which.
+
+Each judgement carries a plan condition (``PlanConditions``): the one whose
+steps carry the largest share of the window's sum.  A mismatch seen only
+while the drive accelerates (an overload, a larger inertia) fails the
+windows of the ramps, and those that reach 50 steps into the cruise after
+them are still the ramp's failures; a window of cruise that fits the model
+is no evidence that the mismatch of the ramps is gone.
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ import math
 from math import fsum, sqrt
 from typing import Final
 
-from ..decision import FaultKind, Judgement
+from ..decision import PLAN_CONDITIONS, FaultKind, Judgement, PlanConditions
 from ..estimator import StateEstimator
 from ..profile import DriveProfile
 from ..sample import Sample, finite
@@ -47,31 +54,58 @@ class ResidualDetector(Detector):
         self._estimator = estimator
         self._inverse_threshold = 1.0 / chi_square_quantile(CHANNELS * WINDOW, FALSE_ALARM_SIGMAS)
         self._ring: list[float] = [0.0] * WINDOW
+        self._conditions = PlanConditions(profile)
+        self._ring_conditions: list[int] = [0] * WINDOW  # each step's plan condition (bit number)
+        self._condition_sums: list[float] = [0.0] * PLAN_CONDITIONS  # the window's sum, by plan condition
         self.reset()
 
     def reset(self) -> None:
         self._next = self._count = self._since_resum = 0
         self._sum = 0.0
+        self._planned_before = math.nan  # omega*(k), from the step before
+        sums = self._condition_sums
+        for c in range(PLAN_CONDITIONS):
+            sums[c] = 0.0
 
     def judge(self, sample: Sample) -> Judgement:
+        planned, before = sample.planned_speed, self._planned_before
+        self._planned_before = planned
         e = self._estimator
         step = e.nu_current * e.nu_current + e.nu_speed * e.nu_speed + e.nu_position * e.nu_position
         if not (e.valid and finite(step)):  # a channel missing this step: the window starts afresh
             self.reset()
             return UNESTIMATED
-        ring, slot = self._ring, self._next
+        ring, slot, conditions, sums = self._ring, self._next, self._ring_conditions, self._condition_sums
+        condition = self._conditions.index(planned if math.isnan(before) else before, planned)
         if self._count == WINDOW:
             self._sum -= ring[slot]
+            sums[conditions[slot]] -= ring[slot]
         else:
             self._count += 1
-        ring[slot] = step
+        ring[slot], conditions[slot] = step, condition
         self._sum += step
+        sums[condition] += step
         self._next = slot + 1 if slot + 1 < WINDOW else 0
         self._since_resum += 1
-        if self._since_resum >= WINDOW:  # a running sum drifts: add it up afresh now and then
-            self._sum = fsum(ring[:self._count])
-            self._since_resum = 0
+        if self._since_resum >= WINDOW:  # running sums drift: add them up afresh now and then
+            self._resum()
         if self._count < WINDOW:
             return FILLING
         value = self._sum * self._inverse_threshold
-        return Judgement(value <= 1.0, value, "")
+        return Judgement(value <= 1.0, value, "", 1 << self._heaviest_condition())
+
+    def _resum(self) -> None:
+        ring, conditions, sums = self._ring, self._ring_conditions, self._condition_sums
+        self._sum = fsum(ring[:self._count])
+        for c in range(PLAN_CONDITIONS):
+            sums[c] = fsum([ring[i] for i in range(self._count) if conditions[i] == c])
+        self._since_resum = 0
+
+    def _heaviest_condition(self) -> int:
+        """The plan condition whose steps carry the largest share of the window's sum."""
+        sums = self._condition_sums
+        best = 0
+        for c in range(1, PLAN_CONDITIONS):
+            if sums[c] > sums[best]:
+                best = c
+        return best
