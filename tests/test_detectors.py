@@ -5,7 +5,7 @@ import math
 import pytest
 
 from dcdiag_daemon.core.detectors import default_detectors
-from dcdiag_daemon.core.detectors.consistency import WINDOW, ConsistencyDetector
+from dcdiag_daemon.core.detectors.consistency import BLOCKS, ConsistencyDetector
 from dcdiag_daemon.core.decision import FaultKind
 from dcdiag_daemon.core.sample import Sample
 
@@ -27,32 +27,44 @@ def test_every_drive_gets_eq19_consistency_and_limits():
         FaultKind.UNIDENTIFIABLE, FaultKind.MEASURING_SYSTEM, FaultKind.LIMIT_EXCEEDED]
 
 
-def test_consistent_channels_pass_once_the_window_is_full():
-    out = judge_all(ConsistencyDetector(make_profile()), samples(100.0, 100.0, WINDOW + 5))
-    assert all(j.passed is None for j in out[:WINDOW])
-    assert all(j.passed and j.value == pytest.approx(0.0, abs=1e-9) for j in out[WINDOW:])
+SHORT = 3 * BLOCKS[0]  # readings in the short window
+
+
+def test_consistent_channels_pass_once_the_short_window_is_full():
+    out = judge_all(ConsistencyDetector(make_profile()), samples(100.0, 100.0, SHORT + 5))
+    assert all(j.reason == "filling" for j in out[:SHORT - 1])
+    assert all(j.passed and j.value == 0.0 for j in out[SHORT - 1:])
 
 
 def test_a_speed_reading_10_percent_high_fails_by_hand():
-    # Isermann's motor, h = 1 % each, T = 1 ms; the speed reads 110 rad/s, the angle advances at 100:
-    #   angle: 10 rad over 100 steps; integrated speed: 100 * 1e-3 * 110 = 11 rad; |diff| = 1 rad
-    #   sigma^2 = (0.01/3)^2 (0^2 + 10^2)            = 1.11111e-3   (the two angle readings)
-    #           + (1e-3 * 0.01/3)^2 * 101 * 110^2      = 1.35789e-5   (the speed readings)
-    #           + (kM I_max / J * T^2 / 2)^2 = (1375 * 1e-6 / 2)^2 = 4.72656e-7  (the trapezoid rule)
-    #   z = 1 / sqrt(1.125162e-3) = 29.81
-    out = judge_all(ConsistencyDetector(make_profile()), samples(110.0, 100.0, WINDOW + 1))
+    # Isermann's motor, h = 1 % each, T = 1 ms; the speed reads 110 rad/s, the angle advances at 100.
+    # The short window: readings k = 0..98, thirds of B = 33.  phi - Phi = 0.1 k - 0.11 k = -0.01 k:
+    #   D = -0.01 (82 - 16) = -0.66 rad (the thirds' mean k are 16 and 82); A = 0.11 * 66 = 7.26 rad
+    #   beyond the gain band: 0.66 - (0.01 + 0.01) * 7.26 = 0.5148 rad
+    #   sigma^2 = (0.01/3)^2 (sum_0^32 (0.1 k)^2 + sum_66^98 (0.1 k)^2) / 33^2 = (114.40 + 2248.84) / 1089 / 9e4
+    #                                                            = 2.41122e-5   (the thirds' angle readings)
+    #           + (1e-3 * 0.01/3)^2 * 99 * 110^2                    = 1.33100e-5   (the speed readings)
+    #           + (kM I_max / J * T^2 / 2)^2 = (1375e-6 / 2)^2       = 4.72656e-7   (the trapezoid rule)
+    #   z = 0.5148 / sqrt(3.78949e-5) = 83.63
+    out = judge_all(ConsistencyDetector(make_profile()), samples(110.0, 100.0, SHORT))
     assert out[-1].passed is False
-    assert out[-1].value == pytest.approx(29.81, abs=0.01)
+    assert out[-1].value == pytest.approx(83.63, abs=0.01)
+
+
+def test_a_mismatch_within_the_channels_gain_band_passes():
+    # the speed reads 1.9 % high, within h_speed + h_position = 2 %: a serviceable measuring system
+    out = judge_all(ConsistencyDetector(make_profile()), samples(101.9, 100.0, 3 * BLOCKS[-1] + 10))
+    assert all(j.passed and j.value == 0.0 for j in out[SHORT - 1:])
 
 
 def test_a_window_at_rest_is_not_judged():
-    out = judge_all(ConsistencyDetector(make_profile(omega_min=8.0)), samples(0.0, 0.0, WINDOW + 10))
-    assert [j.reason for j in out[WINDOW:]] == ["standstill"] * 10
+    out = judge_all(ConsistencyDetector(make_profile(omega_min=8.0)), samples(0.0, 0.0, SHORT + 10))
+    assert [j.reason for j in out[SHORT - 1:]] == ["standstill"] * 11
 
 
 def test_an_angle_that_jumps_faster_than_the_drive_can_turn_restarts_the_window():
     detector = ConsistencyDetector(make_profile())
-    judge_all(detector, samples(100.0, 100.0, WINDOW + 1))
+    judge_all(detector, samples(100.0, 100.0, SHORT))
     # the int32 position wraps: -214748 rad instead of +214748
     wrapped = Sample(0.2, 1.0, 100.0, -214748.0, 100.0, math.nan)
     assert detector.judge(wrapped).reason == "filling"

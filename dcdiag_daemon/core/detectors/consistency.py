@@ -2,22 +2,77 @@
 
 The channels' accuracies h_i enter eq. 19 through det C and the condition of
 eq. 17; they are a claim about the measuring system, and this detector
-checks the claim.  Over the last ``WINDOW`` steps the angle reading must
-advance as the speed readings integrate (trapezoid rule):
+checks the claim: the angle reading must advance as the speed readings
+integrate (trapezoid rule, Phi(k) = T * sum'(omega) since the window began).
 
-    z = |phi(k) - phi(k-N) - T * sum'(omega)| / sigma
+The measuring model.  Eq. 8 has y_i = x_i (1 + e_i) with e_i ~ N(0, (h_i/3)^2).
+Two parts of it matter here, and they act differently:
 
-where sigma holds what eq. 8 allows: the two angle readings' errors
-(h_phi/3 relative each), the speed readings' errors (h_omega/3 relative
-each), and the trapezoid rule's own error at a change of acceleration,
-a_max * T^2 / 2 with a_max = kM * I_max / J.  A step fails when z exceeds
-``SIGMAS``: a speed or angle channel whose gain, offset or reading is off
-(stuck, dropped out, mis-scaled) beyond its stated accuracy.  A jump of the
-angle faster than the drive can turn (a position that wraps at its integer
-range, a re-homed encoder) restarts the window instead.  A window in which
-the drive has hardly moved (rms speed below omega_min) is not judged: a
-scaled or frozen reading of nothing proves nothing, and a fault raised in
-motion must not clear just because the drive came to rest.
+* a reading's *noise*: the project's simulator draws e_i afresh for every
+  reading, so an angle reading errs by h_phi/3 * |phi|, relative to the
+  absolute angle.  That is what this detector assumes, because it is the
+  model the profile's h_phi states and the one the simulator (and the state
+  estimator, ``core.estimator``) use; it is the pessimistic reading for an
+  incremental encoder, whose error over an increment does not grow with
+  |phi|.  At |phi| = 2000 rad and h_phi = 0.5 % one reading errs by 3.3 rad,
+  more than a 100-step window's advance at cruise moves away from a 5 %
+  gain fault: a check on two single readings goes blind on an axis that
+  keeps turning.
+* a channel's *gain*: a serviceable channel's C_ii lies within 1 +- h_i
+  (the worst cases of eq. 10-14), so the angle's advance and the integrated
+  speed may differ by up to (h_phi + h_omega) of the advance, whatever the
+  noise.  A gain fault is a relative mismatch of the two beyond that, and
+  it shows at every |phi|.
+
+So each window compares the *means* of its first and last third:
+
+    D = mean(phi - Phi over the last third) - mean(phi - Phi over the first third)
+    A = mean(Phi over the last third) - mean(Phi over the first third)     (the advance)
+    z = max(|D| - (h_phi + h_omega) |A|, 0) / sigma
+
+sigma^2 holds what the noise of eq. 8 gives D: the angle readings of the two
+thirds ((h_phi/3)^2 * sum(phi^2) / B^2 for a third of B readings), the speed
+readings integrated over the window ((T h_omega/3)^2 * sum(omega^2), each
+reading weighted at most T), and the trapezoid rule's own error, a_max T^2 / 2
+at each change of acceleration (a_max = kM I_max / J), counted as one per
+RULE_STEPS steps.  Averaging B readings divides the angle noise by sqrt(B),
+and the advance grows with the window: windows of three lengths (``BLOCKS``:
+about 0.1 s, 1 s and 10 s at T = 1 ms) run side by side, the short one for
+abrupt faults near the origin, the long ones for a gain, an offset or a stuck
+reading at |phi| of thousands of rad.  A step fails when z exceeds SIGMAS
+in any window.
+
+False alarms.  For a serviceable measuring system D - (its gain mismatch) A
+is a sum of independent normal errors of standard deviation at most sigma,
+so each window exceeds SIGMAS = 6 with probability below 2e-9 (two-sided
+normal tail), with channel gains anywhere within their bands; three windows
+judge each step, so a step fails with probability below 6e-9, and the
+debouncer needs ``raise_count`` of them.  tests/test_detectors.py checks the
+rate over many healthy windows, at the gain corners and on a long cruise.
+
+Protections.  A jump of the angle faster than the drive can turn and than
+its noise allows (a position that wraps at its integer range, a re-homed
+encoder) restarts the windows.  A window in which the drive has hardly
+moved (rms speed below omega_min) is not judged: a scaled or frozen reading
+of nothing proves nothing.
+
+Conditions (``core.decision``).  Each judgement names the direction and the
+quarter of the nominal speed in which the angle moved over the short window:
+a stuck reading fails only where the drive runs at another speed than the
+one it froze at, and a pass at the frozen speed is no evidence.  A pass in
+which the speed or the angle reading has not changed over the short window
+is evidence of nothing (condition 0): a frozen reading agrees with a drive
+that holds its speed, and only a live one can show that it is well.  Nor is
+a pass in which no window would have failed for a mismatch of twice the
+gain band ((h_phi + h_omega) |A| >= SIGMAS sigma in none) or that reaches
+back to the last failure: a window that straddles a dwell has advanced too
+little to show a gain fault, one at |phi| where the noise of eq. 8 outgrows
+the advance shows nothing, and one that holds the steps before a fault began
+as well as those after it dilutes the fault with them (the long window,
+passing 3 s into a fault of 10 s, says nothing of the last 3 s).  Where a
+window does show, after the last failure, that the mismatch is gone, the
+longer windows forget the steps up to that failure: they would otherwise
+judge the fault that ended again, and raise it after its clear.
 """
 
 from __future__ import annotations
@@ -31,46 +86,159 @@ from ..profile import DriveProfile
 from ..sample import Sample, finite
 from . import Detector
 
-WINDOW: Final = 100  # steps over which the angle and the integrated speed are compared
-SLOTS: Final = WINDOW + 1  # readings a window of WINDOW steps spans
-SIGMAS: Final = 6.0  # healthy simulated drives stay below 5.2 over 10^6 windows
+BLOCKS: Final = (33, 333, 3333)  # readings in a third of each window
+SLOTS: Final = 3 * BLOCKS[-1] + 1  # readings the rings hold: the longest window and the one being written
+SIGMAS: Final = 6.0  # a normal error exceeds 6 sigma with probability 2e-9
+RULE_STEPS: Final = 100  # steps per change of acceleration the trapezoid rule's error is counted for
+BANDS: Final = 4  # speed bands per direction in a judgement's condition, each a quarter of the nominal speed
 
 INVALID: Final = Judgement(None, math.nan, "invalid")
 FILLING: Final = Judgement(None, math.nan, "filling")
 STANDSTILL: Final = Judgement(None, math.nan, "standstill")
 
 
-class ConsistencyDetector(Detector):
-    """The window's readings live in rings of SLOTS slots, overwritten in place.
+class _Window:
+    """The running sums of one window of three blocks over the detector's rings.
 
-    Slot ``_head`` holds step k - WINDOW once the window is full: its angle is
-    phi(k-N), and its increment and square are the ones leaving the sums.
+    Once full, the window holds the readings of steps n - 3B + 1 .. n; its
+    first third n - 3B + 1 .. n - 2B, its last third n - B + 1 .. n.  It
+    holds no step before its ``origin`` (a reset's, or a restart's).
+    """
+
+    def __init__(self, block: int, var_angle: float, var_speed: float, var_rule: float, resting: float):
+        self.block = block
+        self.span = 3 * block
+        self._var_angle = var_angle / (block * block)
+        self._var_speed = var_speed
+        self._var_rule = var_rule * max(1.0, self.span / RULE_STEPS) ** 2
+        self._resting = self.span * resting
+        self.origin = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self.origin = 0
+        self.first_residual = self.first_integral = self.first_square = 0.0
+        self.last_residual = self.last_integral = self.last_square = 0.0
+        self.speed_squares = 0.0
+        self._since_resum = 0
+
+    def full(self, n: int) -> bool:
+        """Whether the window holds 3B steps at step n."""
+        return n - self.origin >= self.span - 1
+
+    def push(self, n: int, residuals: list[float], integrals: list[float], angle_squares: list[float],
+             speed_squares: list[float]) -> None:
+        """Step n (counted from the detector's reset) entered the rings."""
+        b = self.block
+        held = n - self.origin  # steps held before this one
+        s = n % SLOTS
+        self.last_residual += residuals[s]
+        self.last_integral += integrals[s]
+        self.last_square += angle_squares[s]
+        self.speed_squares += speed_squares[s]
+        if held >= b:  # the last third's oldest moves to the middle
+            s = (n - b) % SLOTS
+            self.last_residual -= residuals[s]
+            self.last_integral -= integrals[s]
+            self.last_square -= angle_squares[s]
+        if held >= 2 * b:  # the middle's oldest moves to the first third
+            s = (n - 2 * b) % SLOTS
+            self.first_residual += residuals[s]
+            self.first_integral += integrals[s]
+            self.first_square += angle_squares[s]
+        if held >= self.span:  # the first third's oldest leaves the window
+            s = (n - self.span) % SLOTS
+            self.first_residual -= residuals[s]
+            self.first_integral -= integrals[s]
+            self.first_square -= angle_squares[s]
+            self.speed_squares -= speed_squares[s]
+        self._since_resum += 1
+        if self._since_resum >= self.span:  # running sums drift: add them up afresh now and then
+            self._resum(n, residuals, integrals, angle_squares, speed_squares)
+
+    def restart(self, origin: int, n: int, residuals: list[float], integrals: list[float],
+                angle_squares: list[float], speed_squares: list[float]) -> None:
+        """Hold only the steps from ``origin`` to n (the newest)."""
+        self.origin = origin
+        self._resum(n, residuals, integrals, angle_squares, speed_squares)
+
+    def _resum(self, n: int, residuals: list[float], integrals: list[float], angle_squares: list[float],
+               speed_squares: list[float]) -> None:
+        b, o = self.block, self.origin
+        last = [k % SLOTS for k in range(max(n - b + 1, o), n + 1)]
+        first = [k % SLOTS for k in range(max(n - self.span + 1, o), max(n - 2 * b + 1, o))]
+        window = [k % SLOTS for k in range(max(n - self.span + 1, o), n + 1)]
+        self.last_residual = fsum([residuals[s] for s in last])
+        self.last_integral = fsum([integrals[s] for s in last])
+        self.last_square = fsum([angle_squares[s] for s in last])
+        self.first_residual = fsum([residuals[s] for s in first])
+        self.first_integral = fsum([integrals[s] for s in first])
+        self.first_square = fsum([angle_squares[s] for s in first])
+        self.speed_squares = fsum([speed_squares[s] for s in window])
+        self._since_resum = 0
+
+    def moving(self) -> bool:
+        """Whether the window's rms speed reading is at least omega_min."""
+        return self.speed_squares >= self._resting
+
+    def advance(self) -> float:
+        """A: how far the integrated speed moved from the first third's mean to the last third's (rad)."""
+        return (self.last_integral - self.first_integral) / self.block
+
+    def angle_advance(self) -> float:
+        """How far the angle reading moved from the first third's mean to the last third's (rad)."""
+        return (self.last_residual + self.last_integral - self.first_residual - self.first_integral) / self.block
+
+    def mismatch(self) -> float:
+        """D: how far the angle less the integrated speed moved between the thirds' means (rad)."""
+        return (self.last_residual - self.first_residual) / self.block
+
+    def sigma(self) -> float:
+        """The standard deviation the noise of eq. 8 (and the trapezoid rule) gives D, at most."""
+        return sqrt(self._var_angle * (self.first_square + self.last_square)
+                    + self._var_speed * self.speed_squares + self._var_rule)
+
+
+class ConsistencyDetector(Detector):
+    """The readings of the last 3 * BLOCKS[-1] steps live in rings of SLOTS slots, overwritten in place.
+
+    Step n since the last reset is in slot n % SLOTS: its angle less the
+    integrated speed (phi - Phi), Phi, phi^2 and omega^2; each window keeps
+    running sums over its thirds.
     """
 
     kind = FaultKind.MEASURING_SYSTEM
 
     def __init__(self, profile: DriveProfile):
         self.step = profile.step
-        self._var_angle = (profile.accuracy.position / 3.0) ** 2
-        self._var_speed = (profile.step * profile.accuracy.speed / 3.0) ** 2
+        h = profile.accuracy
+        self._tolerance = h.position + h.speed
         a_max = profile.motor.kM * profile.limits.current / profile.motor.J
-        self._var_rule = (a_max * profile.step**2 / 2.0) ** 2
-        self._max_turn = 2.0 * profile.limits.speed * WINDOW * profile.step
-        self._resting = SLOTS * profile.omega_min**2
-        self._angles: list[float] = [0.0] * SLOTS
-        self._increments: list[float] = [0.0] * SLOTS  # T * (w(k-1) + w(k)) / 2; a step's first is 0
-        self._squares: list[float] = [0.0] * SLOTS
+        self._windows = [_Window(b, (h.position / 3.0) ** 2, (profile.step * h.speed / 3.0) ** 2,
+                                 (a_max * profile.step**2 / 2.0) ** 2, profile.omega_min**2) for b in BLOCKS]
+        self._short = self._windows[0]
+        # a wrap or re-home: a step that turns further than the drive can over a short window,
+        # beyond six sigma of the two angle readings' noise
+        self._max_turn = 2.0 * profile.limits.speed * self._short.span * profile.step
+        self._angle_noise = SIGMAS * h.position / 3.0
+        self._band_width = profile.nominal_speed / BANDS
+        self._residuals: list[float] = [0.0] * SLOTS
+        self._integrals: list[float] = [0.0] * SLOTS
+        self._angle_squares: list[float] = [0.0] * SLOTS
+        self._speed_squares: list[float] = [0.0] * SLOTS
         self.reset()
 
     def reset(self) -> None:
-        self._head = 0  # the oldest slot
-        self._count = 0  # steps in the rings, up to SLOTS
-        self._last_speed = math.nan
-        self._integral = self._sum_squares = 0.0
-        self._since_resum = 0
+        self._count = 0  # steps since the reset
+        self._last_speed = self._last_angle = math.nan
+        self._integral = 0.0
+        self._same_speed = self._same_angle = 0  # steps in a row whose reading equals the one before
+        self._last_failure = -1  # the step of the last failure since the reset
+        for window in self._windows:
+            window.reset()
 
     def threshold(self) -> float:
-        """SIGMAS: a step fails when z is beyond it."""
+        """SIGMAS: a step fails when z is beyond it in any window."""
         return SIGMAS
 
     def judge(self, sample: Sample) -> Judgement:
@@ -78,41 +246,51 @@ class ConsistencyDetector(Detector):
         if not (finite(w) and finite(phi)):
             self.reset()
             return INVALID
-        angles, increments, squares = self._angles, self._increments, self._squares
-        if self._count and abs(phi - angles[(self._head + self._count - 1) % SLOTS]) > self._max_turn:
+        if self._count and abs(phi - self._last_angle) > (self._max_turn
+                                                          + self._angle_noise * (abs(phi) + abs(self._last_angle))):
             self.reset()
-        increment = 0.5 * self.step * (self._last_speed + w) if self._count else 0.0
-        square = w * w
-        if self._count == SLOTS:
-            # the oldest step leaves: its increment (from the step before it) and its square;
-            # the new oldest's increment leaves the integral too, it looks back outside the window
-            slot = self._head
-            self._head = (slot + 1) % SLOTS
-            self._integral -= increments[self._head]
-            self._sum_squares -= squares[slot]
-        else:
-            slot = (self._head + self._count) % SLOTS
-            self._count += 1
-        angles[slot], increments[slot], squares[slot] = phi, increment, square
-        self._integral += increment
-        self._sum_squares += square
-        self._last_speed = w
-        self._since_resum += 1
-        if self._since_resum >= WINDOW:  # running sums drift: add them up afresh now and then
-            self._resum()
-        if self._count < SLOTS:
+        if self._count:
+            self._integral += 0.5 * self.step * (self._last_speed + w)
+            self._same_speed = self._same_speed + 1 if w == self._last_speed else 0
+            self._same_angle = self._same_angle + 1 if phi == self._last_angle else 0
+        n = self._count
+        self._count = n + 1
+        s = n % SLOTS
+        self._residuals[s] = phi - self._integral
+        self._integrals[s] = self._integral
+        self._angle_squares[s] = phi * phi
+        self._speed_squares[s] = w * w
+        self._last_speed, self._last_angle = w, phi
+        worst = -1.0
+        evidence = -1  # the shortest window that shows, after the last failure, that none is there
+        tolerance = self._tolerance
+        windows = self._windows
+        for i, window in enumerate(windows):
+            window.push(n, self._residuals, self._integrals, self._angle_squares, self._speed_squares)
+            if window.full(n) and window.moving():
+                band = tolerance * abs(window.advance())
+                sigma = window.sigma()
+                worst = max(worst, max(abs(window.mismatch()) - band, 0.0) / sigma)
+                if evidence < 0 and band >= SIGMAS * sigma and n - window.span >= self._last_failure:
+                    evidence = i
+        if n < self._short.span - 1:
             return FILLING
-        if self._sum_squares < self._resting:
+        if worst < 0.0:
             return STANDSTILL
-        first = angles[self._head]
-        sigma = sqrt(self._var_angle * (first * first + phi * phi)
-                     + self._var_speed * self._sum_squares + self._var_rule)
-        z = abs(phi - first - self._integral) / sigma
-        return Judgement(z <= SIGMAS, z, "")
+        if worst > SIGMAS:
+            self._last_failure = n
+            return Judgement(False, worst, "", self._condition())
+        if evidence < 0 or max(self._same_speed, self._same_angle) >= self._short.span - 1:
+            return Judgement(True, worst, "", 0)
+        for window in windows[evidence + 1:]:
+            if window.origin <= self._last_failure:
+                window.restart(self._last_failure + 1, n, self._residuals, self._integrals, self._angle_squares,
+                               self._speed_squares)
+        return Judgement(True, worst, "", self._condition())
 
-    def _resum(self) -> None:
-        """The sums over the window afresh: squares of every step in it, increments of all but the oldest."""
-        slots = [(self._head + i) % SLOTS for i in range(self._count)]
-        self._integral = fsum([self._increments[s] for s in slots[1:]])
-        self._sum_squares = fsum([self._squares[s] for s in slots])
-        self._since_resum = 0
+    def _condition(self) -> int:
+        """The direction and quarter of the nominal speed in which the angle moved over the short window, as a bit."""
+        short = self._short
+        rate = short.angle_advance() / (2 * short.block * self.step)  # the thirds' centres are 2B steps apart
+        band = min(int(abs(rate) / self._band_width), BANDS - 1)
+        return 1 << (band + (BANDS if rate < 0.0 else 0))
