@@ -54,8 +54,10 @@ class DecisionSettings:
     """Debounce and hysteresis of a decision, counted in judged steps.
 
     A fault is raised when at least ``raise_count`` of the last ``window``
-    judged steps fail, and cleared after ``clear_count`` judged steps in a
-    row pass (steps that are not judged, e.g. at rest, count for neither).
+    judged steps fail, and cleared after ``clear_count`` informative judged
+    steps pass with no failure among them that meets the raise rule again
+    (``core.decision``; steps that are not judged, e.g. at rest, count for
+    neither).
     This replaces eq. 19's min_k > gamma, which one noisy step would fail.
     The value reported with a raise is that of the step that completed the
     count (``FaultEvent.value``), not a minimum over the window.
