@@ -185,11 +185,16 @@ def toggling_drives():
     return drives.eight_drives(decision=DecisionSettings(window=1, raise_count=1, clear_count=1), gamma=0.0)
 
 
-FAULTY_EVERY = 4  # steps: drive i's plan fails at the steps k = i mod FAULTY_EVERY
+FAULTY_EVERY = 4  # steps: drive i's plan fails at the steps k = i and i + 1 mod FAULTY_EVERY
 
 
 def toggling_frames(profiles, steps: int):
-    """Every drive cruising at half its nominal speed; at its faulty steps the plan asks 3x that (eq. 19 < 0)."""
+    """Every drive cruising at half its nominal speed; at its two faulty steps the plan asks 3x that (eq. 19 < 0).
+
+    The first raises (the plan rising), the second fails at a steady plan, the step after them passes as
+    the plan falls and the next at a steady plan clears: a pass is evidence that a fault is gone only in
+    a condition the fault failed in (core.decision).
+    """
     encoders = [FrameEncoder(p) for p in profiles]
     step = profiles[0].step
     frames = []
@@ -199,7 +204,7 @@ def toggling_frames(profiles, steps: int):
         for i, (p, encoder) in enumerate(zip(profiles, encoders)):
             w = 0.5 * p.nominal_speed
             values = {"current": 1.0, "speed": w, "position": w * t, "voltage": 0.5 * p.nominal_voltage,
-                      "planned_speed": 3.0 * w if k % FAULTY_EVERY == i % FAULTY_EVERY else w}
+                      "planned_speed": 3.0 * w if (k - i) % FAULTY_EVERY in (0, 1) else w}
             step_frames += encoder.encode(values)
         frames += [(t + n * FRAME_SPACING, *frame) for n, frame in enumerate(step_frames)]
     return frames

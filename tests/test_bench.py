@@ -31,7 +31,8 @@ def test_eight_drives_have_node_ids_1_to_8_and_frames_of_their_own():
 def test_the_alarm_harness_raises_and_clears_every_faulty_drive_in_turn():
     # The expected events come from the frames as cantools decodes them, not from the harness's constants:
     # with 1-of-1 debounce a drive raises at each step whose plan is over twice its speed (eq. 19 < 0 there)
-    # while it is clear, and clears at the next step whose plan is not.
+    # while it is clear, and clears at the next step whose plan is not and holds the step before's (a pass
+    # as the plan falls is no evidence for a fault that failed as it rose and at a steady plan).
     profiles = toggling_drives()
     step = profiles[0].step
     frames = toggling_frames(profiles, 12)
@@ -47,9 +48,12 @@ def test_the_alarm_harness_raises_and_clears_every_faulty_drive_in_turn():
     for k in range(12):
         for node in range(1, 9):
             failing = plan[node, k] > 2.0 * speed[node, k]
-            if failing != (node in active):
-                expected.append((k, node, Transition.RAISE if failing else Transition.CLEAR))
-                (active.add if failing else active.discard)(node)
+            if failing and node not in active:
+                expected.append((k, node, Transition.RAISE))
+                active.add(node)
+            elif not failing and node in active and plan[node, k] == plan[node, max(k - 1, 0)]:
+                expected.append((k, node, Transition.CLEAR))
+                active.discard(node)
     pipeline = Pipeline(profiles, 0.0)
     events = [(drive, event) for t, can_id, data, extended in frames
               for drive, event in pipeline.on_frame(can_id, data, t, is_extended=extended)]
