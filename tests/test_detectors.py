@@ -68,3 +68,27 @@ def test_an_angle_that_jumps_faster_than_the_drive_can_turn_restarts_the_window(
     # the int32 position wraps: -214748 rad instead of +214748
     wrapped = Sample(0.2, 1.0, 100.0, -214748.0, 100.0, math.nan)
     assert detector.judge(wrapped).reason == "filling"
+
+
+def test_a_drive_stopped_dead_is_consistent():
+    # 100 rad/s, then 0 at once with the angle held: the trapezoid rule puts 1e-3 * (100 + 0) / 2 = 0.05 rad
+    # into the integral that the angle never turned.  The jump, 100 rad/s in a step, is beyond what the
+    # drive can do (1375 rad/s^2 * 1 ms = 1.375 rad/s) and the readings' noise (6 * 0.01/3 * 100 = 2 rad/s):
+    # the rule is allowed T/2 of the excess, 0.5e-3 * 96.625 = 0.0483 rad, and the windows pass
+    detector = ConsistencyDetector(make_profile())
+    out = judge_all(detector, samples(100.0, 100.0, 2 * SHORT))
+    stopped = [Sample((2 * SHORT + k) * T, 1.0, 0.0, 100.0 * (2 * SHORT - 1) * T, 100.0, math.nan)
+               for k in range(SHORT)]
+    out += judge_all(detector, stopped)
+    assert all(j.passed for j in out[SHORT - 1:] if j.passed is not None)
+
+
+def test_a_pass_on_a_frozen_reading_is_evidence_of_nothing():
+    # a speed reading that has not changed over the short window agrees with a drive holding its speed
+    # whether it is live or stuck: condition 0 (core.decision); one that moves names its speed band
+    detector = ConsistencyDetector(make_profile())
+    frozen = judge_all(detector, samples(100.0, 100.0, SHORT))[-1]
+    assert frozen.passed and frozen.condition == 0
+    live = [Sample(k * T, 1.0, 100.0 + (0.1 if k % 2 else -0.1), 100.0 * k * T, 100.0, math.nan) for k in range(SHORT)]
+    judgement = judge_all(ConsistencyDetector(make_profile()), live)[-1]
+    assert judgement.passed and judgement.condition == 1 << 2  # 100 rad/s: the third quarter of the nominal 150

@@ -28,14 +28,18 @@ So each window compares the *means* of its first and last third:
 
     D = mean(phi - Phi over the last third) - mean(phi - Phi over the first third)
     A = mean(Phi over the last third) - mean(Phi over the first third)     (the advance)
-    z = max(|D| - (h_phi + h_omega) |A|, 0) / sigma
+    z = max(|D| - (h_phi + h_omega) |A| - J, 0) / sigma
 
 sigma^2 holds what the noise of eq. 8 gives D: the angle readings of the two
 thirds ((h_phi/3)^2 * sum(phi^2) / B^2 for a third of B readings), the speed
 readings integrated over the window ((T h_omega/3)^2 * sum(omega^2), each
 reading weighted at most T), and the trapezoid rule's own error, a_max T^2 / 2
 at each change of acceleration (a_max = kM I_max / J), counted as one per
-RULE_STEPS steps.  Averaging B readings divides the angle noise by sqrt(B),
+RULE_STEPS steps.  J allows for what that bound leaves out: over a step in
+which the speed reading jumps by more than the drive can change it
+(a_max T) and the two readings' noise (6 sigma each), the rule errs by up to
+T/2 of the excess (a drive stopped dead against a hard stop, a reading that
+drops out, whose mismatch then grows step by step).  Averaging B readings divides the angle noise by sqrt(B),
 and the advance grows with the window: windows of three lengths (``BLOCKS``:
 about 0.1 s, 1 s and 10 s at T = 1 ms) run side by side, the short one for
 abrupt faults near the origin, the long ones for a gain, an offset or a stuck
@@ -97,6 +101,18 @@ FILLING: Final = Judgement(None, math.nan, "filling")
 STANDSTILL: Final = Judgement(None, math.nan, "standstill")
 
 
+class _Rings:
+    """Per step since the detector's reset, in slot n % SLOTS: its angle less the integrated speed
+    (phi - Phi), Phi, phi^2, omega^2, and the trapezoid rule's allowance for a jump of the speed (rad)."""
+
+    def __init__(self) -> None:
+        self.residuals: list[float] = [0.0] * SLOTS
+        self.integrals: list[float] = [0.0] * SLOTS
+        self.angle_squares: list[float] = [0.0] * SLOTS
+        self.speed_squares: list[float] = [0.0] * SLOTS
+        self.jumps: list[float] = [0.0] * SLOTS
+
+
 class _Window:
     """The running sums of one window of three blocks over the detector's rings.
 
@@ -119,23 +135,24 @@ class _Window:
         self.origin = 0
         self.first_residual = self.first_integral = self.first_square = 0.0
         self.last_residual = self.last_integral = self.last_square = 0.0
-        self.speed_squares = 0.0
+        self.speed_squares = self.jumps = 0.0
         self._since_resum = 0
 
     def full(self, n: int) -> bool:
         """Whether the window holds 3B steps at step n."""
         return n - self.origin >= self.span - 1
 
-    def push(self, n: int, residuals: list[float], integrals: list[float], angle_squares: list[float],
-             speed_squares: list[float]) -> None:
+    def push(self, n: int, rings: _Rings) -> None:
         """Step n (counted from the detector's reset) entered the rings."""
         b = self.block
         held = n - self.origin  # steps held before this one
+        residuals, integrals, angle_squares = rings.residuals, rings.integrals, rings.angle_squares
         s = n % SLOTS
         self.last_residual += residuals[s]
         self.last_integral += integrals[s]
         self.last_square += angle_squares[s]
-        self.speed_squares += speed_squares[s]
+        self.speed_squares += rings.speed_squares[s]
+        self.jumps += rings.jumps[s]
         if held >= b:  # the last third's oldest moves to the middle
             s = (n - b) % SLOTS
             self.last_residual -= residuals[s]
@@ -151,30 +168,30 @@ class _Window:
             self.first_residual -= residuals[s]
             self.first_integral -= integrals[s]
             self.first_square -= angle_squares[s]
-            self.speed_squares -= speed_squares[s]
+            self.speed_squares -= rings.speed_squares[s]
+            self.jumps -= rings.jumps[s]
         self._since_resum += 1
         if self._since_resum >= self.span:  # running sums drift: add them up afresh now and then
-            self._resum(n, residuals, integrals, angle_squares, speed_squares)
+            self._resum(n, rings)
 
-    def restart(self, origin: int, n: int, residuals: list[float], integrals: list[float],
-                angle_squares: list[float], speed_squares: list[float]) -> None:
+    def restart(self, origin: int, n: int, rings: _Rings) -> None:
         """Hold only the steps from ``origin`` to n (the newest)."""
         self.origin = origin
-        self._resum(n, residuals, integrals, angle_squares, speed_squares)
+        self._resum(n, rings)
 
-    def _resum(self, n: int, residuals: list[float], integrals: list[float], angle_squares: list[float],
-               speed_squares: list[float]) -> None:
+    def _resum(self, n: int, rings: _Rings) -> None:
         b, o = self.block, self.origin
         last = [k % SLOTS for k in range(max(n - b + 1, o), n + 1)]
         first = [k % SLOTS for k in range(max(n - self.span + 1, o), max(n - 2 * b + 1, o))]
         window = [k % SLOTS for k in range(max(n - self.span + 1, o), n + 1)]
-        self.last_residual = fsum([residuals[s] for s in last])
-        self.last_integral = fsum([integrals[s] for s in last])
-        self.last_square = fsum([angle_squares[s] for s in last])
-        self.first_residual = fsum([residuals[s] for s in first])
-        self.first_integral = fsum([integrals[s] for s in first])
-        self.first_square = fsum([angle_squares[s] for s in first])
-        self.speed_squares = fsum([speed_squares[s] for s in window])
+        self.last_residual = fsum([rings.residuals[s] for s in last])
+        self.last_integral = fsum([rings.integrals[s] for s in last])
+        self.last_square = fsum([rings.angle_squares[s] for s in last])
+        self.first_residual = fsum([rings.residuals[s] for s in first])
+        self.first_integral = fsum([rings.integrals[s] for s in first])
+        self.first_square = fsum([rings.angle_squares[s] for s in first])
+        self.speed_squares = fsum([rings.speed_squares[s] for s in window])
+        self.jumps = fsum([rings.jumps[s] for s in window])
         self._since_resum = 0
 
     def moving(self) -> bool:
@@ -222,10 +239,10 @@ class ConsistencyDetector(Detector):
         self._max_turn = 2.0 * profile.limits.speed * self._short.span * profile.step
         self._angle_noise = SIGMAS * h.position / 3.0
         self._band_width = profile.nominal_speed / BANDS
-        self._residuals: list[float] = [0.0] * SLOTS
-        self._integrals: list[float] = [0.0] * SLOTS
-        self._angle_squares: list[float] = [0.0] * SLOTS
-        self._speed_squares: list[float] = [0.0] * SLOTS
+        # a step of the speed reading beyond what the drive can do (a_max T) and the two readings' noise
+        self._max_change = a_max * profile.step
+        self._speed_noise = SIGMAS * h.speed / 3.0
+        self._rings = _Rings()
         self.reset()
 
     def reset(self) -> None:
@@ -256,21 +273,27 @@ class ConsistencyDetector(Detector):
         n = self._count
         self._count = n + 1
         s = n % SLOTS
-        self._residuals[s] = phi - self._integral
-        self._integrals[s] = self._integral
-        self._angle_squares[s] = phi * phi
-        self._speed_squares[s] = w * w
+        rings = self._rings
+        rings.residuals[s] = phi - self._integral
+        rings.integrals[s] = self._integral
+        rings.angle_squares[s] = phi * phi
+        rings.speed_squares[s] = w * w
+        rings.jumps[s] = 0.0
+        if n:
+            jump = abs(w - self._last_speed) - self._max_change - self._speed_noise * (abs(w) + abs(self._last_speed))
+            if jump > 0.0:  # the trapezoid rule errs by up to T/2 of a jump within the step
+                rings.jumps[s] = 0.5 * self.step * jump
         self._last_speed, self._last_angle = w, phi
         worst = -1.0
         evidence = -1  # the shortest window that shows, after the last failure, that none is there
         tolerance = self._tolerance
         windows = self._windows
         for i, window in enumerate(windows):
-            window.push(n, self._residuals, self._integrals, self._angle_squares, self._speed_squares)
+            window.push(n, rings)
             if window.full(n) and window.moving():
                 band = tolerance * abs(window.advance())
                 sigma = window.sigma()
-                worst = max(worst, max(abs(window.mismatch()) - band, 0.0) / sigma)
+                worst = max(worst, max(abs(window.mismatch()) - band - window.jumps, 0.0) / sigma)
                 if evidence < 0 and band >= SIGMAS * sigma and n - window.span >= self._last_failure:
                     evidence = i
         if n < self._short.span - 1:
@@ -284,8 +307,7 @@ class ConsistencyDetector(Detector):
             return Judgement(True, worst, "", 0)
         for window in windows[evidence + 1:]:
             if window.origin <= self._last_failure:
-                window.restart(self._last_failure + 1, n, self._residuals, self._integrals, self._angle_squares,
-                               self._speed_squares)
+                window.restart(self._last_failure + 1, n, rings)
         return Judgement(True, worst, "", self._condition())
 
     def _condition(self) -> int:
