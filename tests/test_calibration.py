@@ -26,6 +26,7 @@ from dcdiag_daemon.core.calibration_runs import RunSpec
 from dcdiag_daemon.core.fault_cases import FaultCase
 from dcdiag_daemon.core.criterion import Criterion
 from dcdiag_daemon.core.decision import ANY_CONDITION, Debouncer, FaultKind, Judgement, PlanConditions, Transition
+from dcdiag_daemon.core.detectors.identifiability import eq19_conditions
 from dcdiag_daemon.core.diagnosis import DriveDiagnosis
 from dcdiag_daemon.core.faults import parse_fault
 from dcdiag_daemon.core.profile import DecisionSettings, Tolerances
@@ -244,7 +245,7 @@ def test_vectorised_judging_raises_when_the_live_daemon_raises():
     for run in range(4):
         live = _live_events(profile, telemetry, run)
         raised, cleared = judging.raise_times(criterion, profile.decision, telemetry.time, telemetry.speed[run],
-                                              telemetry.planned_speed, PlanConditions(profile))
+                                              telemetry.planned_speed, eq19_conditions(profile))
         assert (raised.tolist(), cleared.tolist()) == live
         n_raises, n_clears = n_raises + len(live[0]), n_clears + len(live[1])
     # raises and clears on three runs: the comparison is not vacuous.  The two dropouts raise once: the

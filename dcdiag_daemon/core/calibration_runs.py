@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .criterion import Criterion
-from .decision import PlanConditions
+from .detectors.identifiability import eq19_conditions
 from .fault_cases import FaultCase
 from .faults import Fault
 from .judging import debounce, judge, plan_conditions, window_counts, window_threshold
@@ -110,7 +110,7 @@ def simulate_batch(batch: Batch, report: Callable[[int], None] | None = None) ->
     criterion = Criterion.from_profile(profile)
     judged, values = judge(criterion, speed, planned)
     del speed
-    conditions = plan_conditions(PlanConditions(profile), planned)
+    conditions = plan_conditions(eq19_conditions(profile), planned)
     t_all = np.arange(batch.steps) * profile.step
     settings = profile.decision
     out = []

@@ -98,19 +98,19 @@ class PlanConditions:
     """A step's operating condition from the drive's plan: one bit of six.
 
     Bit ``2 * motion + band``: motion 0 steady, 1 speeding up (|omega*| rising),
-    2 slowing down; band 1 where |omega*(k+1)| >= HIGH_SPEED_SHARE * the
-    nominal speed, 0 below.  What the plan asks decides what a step can show
-    of the drive: the torque of an acceleration (an overload, a larger
-    inertia, a drive that lags) shows only while the plan speeds up, and a
-    speed limit only at speed.  The same numbers are what ``core.judging``
-    gives whole runs.
+    2 slowing down; with ``speed_bands``, band 1 where |omega*(k+1)| >=
+    HIGH_SPEED_SHARE * the nominal speed, 0 below (without, always 0).  What
+    the plan asks decides what a step can show of the drive: the torque of an
+    acceleration (an overload, a larger inertia, a drive that lags) shows only
+    while the plan speeds up, and a speed limit only at speed.  The same
+    numbers are what ``core.judging`` gives whole runs.
     """
 
-    def __init__(self, profile: DriveProfile):
+    def __init__(self, profile: DriveProfile, speed_bands: bool = True):
         m = profile.motor
         self.steady_change = STEADY_SHARE * m.kM * profile.limits.current / m.J * profile.step
         """The change of |omega*| per step below which the plan is steady (rad/s)."""
-        self.high_speed = HIGH_SPEED_SHARE * profile.nominal_speed
+        self.high_speed = HIGH_SPEED_SHARE * profile.nominal_speed if speed_bands else math.inf
 
     def index(self, planned_before: float, planned: float) -> int:
         """The condition's bit number (0 to PLAN_CONDITIONS - 1) of a step planned omega*(k) -> omega*(k+1).

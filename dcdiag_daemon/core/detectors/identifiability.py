@@ -1,9 +1,11 @@
 """Eq. 19 as a detector: det(A~_k)^n * det C > gamma for each judged step.
 
-Each judgement carries the plan's condition (``PlanConditions``): eq. 19 sees
+Each judgement carries the plan's condition (``eq19_conditions``): eq. 19 sees
 a drive that does not follow its plan, and what the plan asked (to speed up,
-to hold, to slow down; at speed or below) is where a failure showed and where
-a pass is evidence that the fault is gone.
+to hold, to slow down) is where a failure showed and where a pass is
+evidence that the fault is gone.  Not the speed band: eq. 19 reads the
+ratio omega*/omega, and a drive that holds its plan at one speed after a
+jam or a dropout at another has shown that it follows again.
 """
 
 from __future__ import annotations
@@ -21,6 +23,11 @@ REASONS: Final = tuple(v.name.lower() for v in Verdict)  # by Verdict value: a t
 _JUDGED: Final = tuple(v.judged for v in Verdict)
 
 
+def eq19_conditions(profile: DriveProfile) -> PlanConditions:
+    """The plan's conditions eq. 19's judgements carry (``core.judging`` gives whole runs the same)."""
+    return PlanConditions(profile, speed_bands=False)
+
+
 class IdentifiabilityDetector(Detector):
     """omega^(k) is the state estimator's estimate where the profile says so and the estimator has one
     for the step; the speed reading otherwise (no voltage, the estimator (re)starting)."""
@@ -32,7 +39,7 @@ class IdentifiabilityDetector(Detector):
         self._gamma = self.criterion.gamma
         self._planned_before: float | None = None  # omega*(k), from the step before
         self._estimator = estimator if profile.judges_estimate else None
-        self._conditions = PlanConditions(profile)
+        self._conditions = eq19_conditions(profile)
 
     def judge(self, sample: Sample) -> Judgement:
         planned = sample.planned_speed

@@ -13,8 +13,9 @@ from the example drives.  The value reported is the sum over the threshold
 offset, a stuck or dropped reading) and a drive that leaves it (a jam, a
 parameter far outside the bands); it does not say which.
 
-Each judgement carries a plan condition (``PlanConditions``): the one whose
-steps carry the largest share of the window's sum.  A mismatch seen only
+Each judgement carries a plan condition (``PlanConditions``, the plan's
+motion, not its speed band, as eq. 19's): the one whose steps carry the
+largest share of the window's sum.  A mismatch seen only
 while the drive accelerates (an overload, a larger inertia) fails the
 windows of the ramps, and those that reach 50 steps into the cruise after
 them are still the ramp's failures; a window of cruise that fits the model
@@ -54,7 +55,7 @@ class ResidualDetector(Detector):
         self._estimator = estimator
         self._inverse_threshold = 1.0 / chi_square_quantile(CHANNELS * WINDOW, FALSE_ALARM_SIGMAS)
         self._ring: list[float] = [0.0] * WINDOW
-        self._conditions = PlanConditions(profile)
+        self._conditions = PlanConditions(profile, speed_bands=False)
         self._ring_conditions: list[int] = [0] * WINDOW  # each step's plan condition (bit number)
         self._condition_sums: list[float] = [0.0] * PLAN_CONDITIONS  # the window's sum, by plan condition
         self.reset()
