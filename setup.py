@@ -37,6 +37,7 @@ COMPILED = [
     "dcdiag_daemon/core/detectors/residual.py",
     "dcdiag_daemon/core/detectors/parameters.py",
     "dcdiag_daemon/core/parameters.py",
+    "dcdiag_daemon/core/isolation.py",
 ]
 
 

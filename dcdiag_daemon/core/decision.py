@@ -63,8 +63,15 @@ class FaultKind(IntEnum):
     NO_DATA = 4  # the drive's frames stopped
     BUS = 5  # the bus itself is down or in error
     RESIDUAL = 6  # the readings left the drive's model: the state estimator's innovations (chi-square)
+    # Cause kinds (7-14): a raise names what moved; core.isolation picks the one the estimates point to
     RESISTANCE = 7  # R stepped away from the drive's own recent level (online estimate)
     FLUX = 8  # kE = kM stepped away from the drive's own recent level (online estimate)
+    FRICTION = 9  # kfr stepped away from the drive's own recent level
+    INERTIA = 10  # J rose from the drive's own recent level
+    LOAD = 11  # an overload beyond what the profile allows, or a lost load (J dropped: a broken coupling)
+    CURRENT_SENSOR = 12  # the current reading's gain or offset moved
+    SPEED_SENSOR = 13  # the speed reading's gain or offset moved, or it stuck or dropped out
+    POSITION_SENSOR = 14  # the angle reading left the integral of the speed
 
     @property
     def label(self) -> str:

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from .decision import Debouncer, FaultKind, Judgement, Transition
 from .detectors import Detector, default_detectors
 from .estimator import Resolution, StateEstimator
-from .parameters import ElectricalEstimate
+from .isolation import Isolation
+from .parameters import ElectricalEstimate, MechanicalEstimate
 from .profile import DriveProfile
 from .sample import Sample
 
@@ -43,8 +44,16 @@ class DriveDiagnosis:
         q = resolution if resolution is not None else Resolution()
         self.estimator = StateEstimator(profile, q) if profile.has_voltage else None
         self.electrical = ElectricalEstimate(profile, q.current, q.speed) if profile.has_voltage else None
+        # the mechanical equation needs no voltage, but kM = kE (for J and the load) comes from the electrical
+        self.mechanical = MechanicalEstimate(profile, q.current, q.speed) if profile.has_voltage else None
+        self.isolation = (Isolation(profile, self.electrical, self.mechanical, self.estimator)
+                          if self.electrical is not None and self.mechanical is not None else None)
         self.detectors = detectors if detectors is not None else default_detectors(profile, self.estimator,
-                                                                                   self.electrical)
+                                                                                   self.isolation)
+        # the isolation runs before the first cause kind judges, and reads the measuring-system check's decision
+        kinds = [d.kind for d in self.detectors]
+        self._first_cause = next((i for i, k in enumerate(kinds) if k >= FaultKind.RESISTANCE), len(kinds))
+        self._symptom = kinds.index(FaultKind.MEASURING_SYSTEM) if FaultKind.MEASURING_SYSTEM in kinds else -1
         self.debouncers = [Debouncer(profile.decision) for _ in self.detectors]
         self.timeout = profile.frames.timeout if profile.frames else DEFAULT_TIMEOUT
         self.startup_grace = max(startup_grace, self.timeout)
@@ -99,7 +108,7 @@ class DriveDiagnosis:
             self.silent = False
             self.carried_over.discard(FaultKind.NO_DATA)
             events.append(FaultEvent(sample.time, FaultKind.NO_DATA, Transition.CLEAR, math.nan))
-        estimator, electrical = self.estimator, self.electrical
+        estimator, electrical, mechanical, isolation = self.estimator, self.electrical, self.mechanical, self.isolation
         if not sample.continuous:
             if estimator is not None:
                 estimator.reset()
@@ -110,9 +119,14 @@ class DriveDiagnosis:
             estimator.update(sample)  # before the detectors, which read its estimate
         if electrical is not None:
             electrical.update(sample)  # a gap restarts its window: Window.push reads sample.continuous
+        if mechanical is not None:
+            mechanical.update(sample)
         self.last_sample = sample
         judgements, debouncers = self.last_judgements, self.debouncers
+        first_cause = self._first_cause
         for i, detector in enumerate(self.detectors):
+            if i == first_cause and isolation is not None:
+                isolation.update(sample.time, self._symptom >= 0 and debouncers[self._symptom].active)
             judgement = judgements[i] = detector.judge(sample)
             if self.carried_over and judgement.passed is not None:
                 self.carried_over.discard(detector.kind)  # judged again: cleared in time, or confirmed now

@@ -1,30 +1,40 @@
-"""Online estimates of the drive's parameters, and a change of them against the drive's own recent values.
+"""Online estimates of the drive's parameters, and their change against the drive's own recent values.
 
-The electrical equation (eq. 2) in its windowed integral form
-(``regression.Window``) is fitted by recursive least squares twice over the
-same rows: a fast fit (``FAST_FORGETTING``: a memory of about a second of
-windows) that follows a change within seconds, and a slow one
-(``SLOW_FORGETTING``: tens of seconds), the drive's recent level.  Each
-estimate comes with its covariance, from rows weighted by the inverse of
-the variance the channels' noise gives them (eq. 8), scaled up by the
-fit's own residual variance where the rows scatter more than the noise
-explains.  Both fits hold, and say "not excited", where the rows do not
-tell R, L and kE apart (a cruise at one speed and current).
+Both equations of the model, in the windowed integral form of
+``regression.Window``, are fitted by recursive least squares twice over the
+same rows (``ParameterEstimate``, one class for both equations): a fast fit
+(a memory of ``FAST_MEMORY`` s of learnt windows) that follows a change
+within seconds, and a slow one (``SLOW_MEMORY`` s), the drive's recent
+level.  Each estimate comes with its covariance, from rows weighted by the
+inverse of the variance the channels' noise gives them (eq. 8), scaled up
+by the fit's own residual variance where the rows scatter more than the
+noise explains.  Both fits hold, and say "not excited", where the rows do
+not tell the parameters apart (a cruise at one speed and current).
 
-A change of R or kE is the fast estimate's departure from the level: the
-slow fit as it was some seconds ago (``LEVEL_DELAY`` snapshots of
-``LEVEL_EVERY`` learnt windows), in units of their combined standard error: |z| > ``CHANGE_SIGMAS`` fails a
-window (a normal variate beyond 6 sigma: 1e-9).  A change is seen from then
-until every |z| is below ``SETTLED_SIGMAS``; while it is seen, the
-slow fit stops learning, so that it keeps the level from before the change
-and the alarm stays raised while the fault persists; it clears only when
-the fast estimate, in excited motion, is back at that level.  A slow drift
+- ``ElectricalEstimate``: theta_e = [R, L, kE, U0] over rows of 10 ms.  U0 is
+  a constant voltage, 0 on a healthy drive: it is where a current-sensor
+  offset b shows (-R*b) and a speed-sensor offset o (-kE*o), instead of
+  being smeared over R and kE (docs/signatures.md).
+- ``MechanicalEstimate``: theta_m = [kM/J, kfr/J, M/J] over rows of 50 ms
+  (the mean acceleration over a window is an end-point difference: its noise
+  falls with the window's span, and friction is a small share of the
+  torque).  The load M is an unknown input that a cutting cycle switches on
+  and off, so M/J is not a parameter of the drive but a random walk inside
+  the fit (``LOAD_WALK_SHARE`` of the stall acceleration per second), and a
+  row that the fit's prediction cannot explain (beyond
+  ``LOAD_STEP_SIGMAS``: the load stepped within it) reopens M/J to its
+  prior where the drive does not accelerate (``MechanicalEstimate._admit``).
+  kM/J and kfr/J keep their memory meanwhile.
+
+A change is the fast estimate's departure from the level: the slow fit as
+it was some seconds ago (``LEVEL_DELAY`` snapshots, one per
+``LEVEL_SECONDS`` of learnt windows), in units of their combined standard
+error.  An estimate's own ``changing`` (some |z| > ``CHANGE_SIGMAS``, a
+normal variate beyond 6 sigma: 2e-9, until every |z| < ``SETTLED_SIGMAS``),
+or ``hold`` set by the isolation (``core.isolation``) while it names a
+cause, stops the slow fit learning: the level stays the one from before the
+change, and the change stays seen while the fault persists.  A slow drift
 (a winding warming up) moves both fits together: a trend, not a change.
-The value of a judgement is the relative change (0.23 for R +23 %).
-
-Only the electrical equation is judged here: the mechanical one (kM/J,
-kfr/J and the load M/J) carries the load, an unknown input that a cutting
-cycle switches on and off, and its estimates are shown, not judged.
 """
 
 from __future__ import annotations
@@ -34,98 +44,262 @@ from math import sqrt
 from typing import Final
 
 from .profile import DriveProfile
-from .regression import ChannelNoise, RecursiveLeastSquares, Window
+from .regression import DEFAULT_WINDOW, ChannelNoise, RecursiveLeastSquares, Window
 from .sample import Sample
 
-FAST_FORGETTING: Final = 0.99  # about 100 windows: 1 s of 10 ms windows
-SLOW_FORGETTING: Final = 0.999  # about 1000 windows: 10 s
+FAST_MEMORY: Final = 1.0  # s of learnt windows: 100 electrical windows of 10 ms, lambda = 0.99
+SLOW_MEMORY: Final = 10.0  # s: the drive's recent level
 CHANGE_SIGMAS: Final = 6.0
 SETTLED_SIGMAS: Final = 3.0  # a change seen ends where every |z| is back below this: hysteresis
-R_INDEX: Final = 0
-KE_INDEX: Final = 2
 INITIAL_SHARE: Final = 0.5  # the prior's standard deviation, as a share of each nominal value
-LEVEL_EVERY: Final = 100  # learnt windows between two snapshots of the slow fit (1 s of excited motion)
+LEVEL_SECONDS: Final = 1.0  # of learnt windows between two snapshots of the slow fit
 LEVEL_DELAY: Final = 3  # the level is the slow fit as it was this many snapshots ago
+MECHANICAL_WINDOW: Final = 5 * DEFAULT_WINDOW
+LOAD_WALK_SHARE: Final = 0.005  # sigma of the load's random walk per s, a share of the stall acceleration
+REGRESSION_FLOOR_SHARE: Final = 0.01  # of a channel's full scale (I_max, w_max): see _noises
+LOAD_STEP_SIGMAS: Final = 5.0  # a row this far from the prediction: the load stepped within it
+
+R_INDEX: Final = 0
+L_INDEX: Final = 1
+KE_INDEX: Final = 2
+OFFSET_INDEX: Final = 3  # U0 (V)
+KM_J_INDEX: Final = 0
+KFR_J_INDEX: Final = 1
+LOAD_INDEX: Final = 2  # M/J
 
 
-class ElectricalEstimate:
-    """R, L, kE of one drive, fast and slow; ``change(index)`` the judgement of one parameter."""
+def _inflation(fit: RecursiveLeastSquares) -> float:
+    """The factor the covariance takes where the rows scatter more than the noise explains (never below 1)."""
+    v = fit.residual_variance
+    return max(1.0, v) if math.isfinite(v) else 1.0
 
-    def __init__(self, profile: DriveProfile, current_resolution: float = 0.0, speed_resolution: float = 0.0):
-        m, h = profile.motor, profile.accuracy
-        self.nominal = (m.R, m.L, m.kE)
-        prior = [(INITIAL_SHARE * v) ** 2 for v in self.nominal]
-        self.window = Window(step=profile.step,
-                             current_noise=ChannelNoise(h.current, current_resolution / sqrt(12.0)),
-                             speed_noise=ChannelNoise(h.speed, speed_resolution / sqrt(12.0)))
-        self.fast = RecursiveLeastSquares(self.nominal, prior, FAST_FORGETTING)
-        self.slow = RecursiveLeastSquares(self.nominal, prior, SLOW_FORGETTING)
-        self.level = list(self.nominal)  # R, L, kE the fast fit is compared with
+
+class ParameterEstimate:
+    """A fast and a slow fit of one equation's rows; ``z`` and ``relative`` the change of the ``judged`` indices.
+
+    A subclass says what a row is (``_row``), the variance its residual has at
+    given parameters (``_variance``), and may refuse a row (``_admit``).
+    """
+
+    def __init__(self, nominal: list[float], prior_sd: list[float], window: Window, judged: tuple[int, ...]):
+        self.nominal = nominal
+        self.window = window
+        prior = [sd * sd for sd in prior_sd]
+        span = window.span
+        self.fast = RecursiveLeastSquares(nominal, prior, max(0.5, 1.0 - span / FAST_MEMORY))
+        self.slow = RecursiveLeastSquares(nominal, prior, max(0.5, 1.0 - span / SLOW_MEMORY))
+        self.judged = judged
+        self.floor = [0.0] * len(nominal)  # a variance each change's carries beyond the fits' (scale units)
+        self.level = list(nominal)  # the values the fast fit is compared with
         self._snapshots: list[list[float]] = []
         self._since_snapshot = 0
+        self._level_every = max(1, int(round(LEVEL_SECONDS / span)))
         self.changing = False
-        self.fresh = False  # whether the last step closed a window the fits learnt from
-        self.z = [math.nan, math.nan, math.nan]
-        self.relative = [math.nan, math.nan, math.nan]
+        self.hold = False  # set by the isolation while it names a cause: the slow fit keeps its level
+        self.fresh = False  # whether the last step closed a window the fast fit learnt from
+        self.learnt = 0  # windows the fast fit learnt from
+        n = len(nominal)
+        self.z = [math.nan] * n
+        self.relative = [math.nan] * n
+        self._phi: list[float] = [0.0] * n
+        self._y = math.nan
+        self._learnt_value = math.nan  # the value a fit learns: _y, or what _admit makes of it
 
     def reset(self) -> None:
         self.window.reset()
 
     def update(self, sample: Sample) -> bool:
-        """Feed one step; True when it closed a window and the fits learnt from it (excited)."""
+        """Feed one step; True when it closed a window and the fast fit learnt from it (excited)."""
         self.fresh = self._learn(sample)
         return self.fresh
 
+    def _row(self) -> bool:
+        """Set ``_phi`` and ``_y`` from the window just closed; False where it gives no row."""
+        raise NotImplementedError
+
+    def _variance(self, theta: list[float]) -> float:
+        raise NotImplementedError
+
+    def _admit(self, fit: RecursiveLeastSquares, variance: float) -> bool:
+        """Whether ``fit`` learns the row, and what value (``_learnt_value``); a subclass may move its state first."""
+        self._learnt_value = self._y
+        return True
+
+    def scale(self, index: int) -> float:
+        """What a change of parameter ``index`` is measured in: its level (a relative change)."""
+        return self.level[index]
+
     def _learn(self, sample: Sample) -> bool:
-        window = self.window
-        if not window.push(sample.current, sample.speed, sample.voltage, sample.continuous):
+        if not self.window.push(sample.current, sample.speed, sample.voltage, sample.continuous):
             return False
-        phi, y = window.electrical_regressors, window.electrical_value
-        var_fast, var_slow = window.electrical_variance(self.fast.theta), window.electrical_variance(self.slow.theta)
+        if not self._row():
+            return False
+        fast, slow = self.fast, self.slow
+        var_fast, var_slow = self._variance(fast.theta), self._variance(slow.theta)
         if not (var_fast > 0.0 and var_slow > 0.0):  # readings of exactly 0 at rest, no resolution known: no row
             return False
-        learnt = self.fast.update(phi, y, 1.0 / var_fast)
-        if not self.changing:
-            self.slow.update(phi, y, 1.0 / var_slow)
-            self._snapshot(learnt)
+        learnt = self._admit(fast, var_fast) and fast.update(self._phi, self._learnt_value, 1.0 / var_fast)
+        if not (self.changing or self.hold):
+            if self._admit(slow, var_slow) and slow.update(self._phi, self._learnt_value, 1.0 / var_slow):
+                self._snapshot()
         if learnt:
+            self.learnt += 1
             self._compare()
         return learnt
 
-    def _snapshot(self, learnt: bool) -> None:
+    def _snapshot(self) -> None:
         """Keep the slow fit's values of some seconds ago: the level a change is measured from.
 
         The slow fit itself moves towards a new value for the second or two a
         change takes to be seen; its values from before do not.
         """
-        if not learnt:
-            return
         self._since_snapshot += 1
-        if self._since_snapshot >= LEVEL_EVERY:
+        if self._since_snapshot >= self._level_every:
             self._since_snapshot = 0
             self._snapshots.append(list(self.slow.theta))
             if len(self._snapshots) > LEVEL_DELAY:
                 del self._snapshots[0]
         self.level = self._snapshots[0] if len(self._snapshots) == LEVEL_DELAY else list(self.slow.theta)
 
-    def _compare(self) -> None:
+    def change_covariance(self, i: int, j: int) -> float:
+        """Covariance of the changes of parameters i and j, each in units of its ``scale``."""
         fast, slow = self.fast, self.slow
-        inflate_fast = max(1.0, fast.residual_variance) if math.isfinite(fast.residual_variance) else 1.0
-        inflate_slow = max(1.0, slow.residual_variance) if math.isfinite(slow.residual_variance) else 1.0
+        c = fast.covariance[i][j] * _inflation(fast) + slow.covariance[i][j] * _inflation(slow)
+        return c / (self.scale(i) * self.scale(j)) + (self.floor[i] if i == j else 0.0)
+
+    def change(self, index: int) -> float:
+        """The fast estimate's departure from the level, in units of the index's ``scale``."""
+        return (self.fast.theta[index] - self.level[index]) / self.scale(index)
+
+    def _compare(self) -> None:
         bound = SETTLED_SIGMAS if self.changing else CHANGE_SIGMAS
         changing = False
-        for i in (R_INDEX, KE_INDEX):
-            level = self.level[i]
-            var = fast.covariance[i][i] * inflate_fast + slow.covariance[i][i] * inflate_slow
-            self.z[i] = (fast.theta[i] - level) / sqrt(var) if var > 0.0 else math.nan
-            self.relative[i] = fast.theta[i] / level - 1.0 if level != 0.0 else math.nan
+        for i in self.judged:
+            var = self.change_covariance(i, i)
+            self.relative[i] = self.change(i)
+            self.z[i] = self.relative[i] / sqrt(var) if var > 0.0 else math.nan
             if abs(self.z[i]) > bound:
                 changing = True
         self.changing = changing
 
     def standard_error(self, index: int) -> float:
-        """The fast estimate's standard error of parameter ``index``, relative to the slow level."""
+        """The fast estimate's standard error of parameter ``index``, in units of its ``scale``."""
         fast = self.fast
-        inflate = max(1.0, fast.residual_variance) if math.isfinite(fast.residual_variance) else 1.0
-        level = self.level[index]
-        return sqrt(max(fast.covariance[index][index], 0.0) * inflate) / abs(level) if level else math.nan
+        scale = self.scale(index)
+        return sqrt(max(fast.covariance[index][index], 0.0) * _inflation(fast)) / abs(scale) if scale else math.nan
+
+
+def _noises(profile: DriveProfile, current_resolution: float, speed_resolution: float) -> tuple[ChannelNoise,
+                                                                                             ChannelNoise]:
+    """The current and speed channels' noise: eq. 8, never below that of a reading at REGRESSION_FLOOR_SHARE of full scale.
+
+    Without a floor a window at rest (readings of nearly 0) would claim a
+    nearly exact row and pin the fits to it (U0 above all, which would then
+    never follow a current-sensor offset).
+    """
+    h, lim = profile.accuracy, profile.limits
+    floor_i = math.hypot(h.current / 3.0 * REGRESSION_FLOOR_SHARE * lim.current, current_resolution / sqrt(12.0))
+    floor_w = math.hypot(h.speed / 3.0 * REGRESSION_FLOOR_SHARE * lim.speed, speed_resolution / sqrt(12.0))
+    return ChannelNoise(h.current, floor_i), ChannelNoise(h.speed, floor_w)
+
+
+class ElectricalEstimate(ParameterEstimate):
+    """R, L, kE and the constant voltage U0 of one drive, fast and slow."""
+
+    def __init__(self, profile: DriveProfile, current_resolution: float = 0.0, speed_resolution: float = 0.0):
+        m = profile.motor
+        current, speed = _noises(profile, current_resolution, speed_resolution)
+        window = Window(step=profile.step, current_noise=current, speed_noise=speed)
+        # U0's prior: the voltage R*I_max, the offset of a current reading as large as the current limit
+        super().__init__([m.R, m.L, m.kE, 0.0],
+                         [INITIAL_SHARE * m.R, INITIAL_SHARE * m.L, INITIAL_SHARE * m.kE, m.R * profile.limits.current],
+                         window, (R_INDEX, KE_INDEX, OFFSET_INDEX))
+        # The rows at rest pin U0 far below what a current channel of class h can tell (h of its range, I_max):
+        # an offset within h/3 * I_max is the sensor's own, not a change.
+        self.floor[OFFSET_INDEX] = (profile.accuracy.current / 3.0 * profile.limits.current) ** 2
+
+    def _row(self) -> bool:
+        w, phi = self.window, self._phi
+        phi[0], phi[1], phi[2] = w.electrical_regressors
+        phi[3] = 1.0
+        self._y = w.electrical_value
+        return True
+
+    def _variance(self, theta: list[float]) -> float:
+        return self.window.electrical_variance(theta)
+
+    def scale(self, index: int) -> float:
+        """U0 in units of R: the current offset (A) that would explain it; the others relative."""
+        return self.level[R_INDEX] if index == OFFSET_INDEX else self.level[index]
+
+
+class MechanicalEstimate(ParameterEstimate):
+    """kM/J, kfr/J and the load M/J of one drive, fast and slow; the load a random walk (module docstring)."""
+
+    def __init__(self, profile: DriveProfile, current_resolution: float = 0.0, speed_resolution: float = 0.0):
+        m = profile.motor
+        current, speed = _noises(profile, current_resolution, speed_resolution)
+        window = Window(MECHANICAL_WINDOW, profile.step, current, speed)
+        a, b = m.kM / m.J, m.kfr / m.J
+        stall = a * profile.limits.current  # the acceleration of the stall torque kM*I_max, rad/s^2
+        self._load_prior = stall * stall
+        walk = LOAD_WALK_SHARE * stall
+        self._load_walk = walk * walk * window.span
+        # kfr may be 0 in a profile: its prior then spans the friction a tenth of the stall torque gives at top speed
+        friction_sd = INITIAL_SHARE * b if b > 0.0 else 0.1 * stall / profile.limits.speed
+        super().__init__([a, b, 0.0], [INITIAL_SHARE * a, friction_sd, stall], window, (KM_J_INDEX, KFR_J_INDEX))
+
+    def _row(self) -> bool:
+        w, phi = self.window, self._phi
+        phi[0], phi[1], phi[2] = w.mechanical_regressors
+        self._y = w.mechanical_value
+        return True
+
+    def _variance(self, theta: list[float]) -> float:
+        return self.window.mechanical_variance(theta)
+
+    def _admit(self, fit: RecursiveLeastSquares, variance: float) -> bool:
+        """Walk the load; a row the fit cannot explain is a load step where the drive does not accelerate.
+
+        At a standstill or a cruise (a mean acceleration within the row's
+        noise) only the load can explain a row far from the prediction: M/J is
+        reopened to its prior and learns it.  Where the drive accelerates, a
+        change of J (the acceleration's factor) explains it as well as a load
+        step: the row is learnt with its error clipped to ``LOAD_STEP_SIGMAS``,
+        so that a change of kM/J that every ramp repeats is learnt within a
+        few ramps, and a load step at a ramp moves kM/J by about one standard
+        error until the next cruise row reopens the load.
+        """
+        p, phi = fit.covariance, self._phi
+        p[LOAD_INDEX][LOAD_INDEX] += self._load_walk
+        predicted = variance
+        for i in range(3):
+            for j in range(3):
+                predicted += phi[i] * p[i][j] * phi[j]
+        prediction = phi[0] * fit.theta[0] + phi[1] * fit.theta[1] + phi[2] * fit.theta[2]
+        error = self._y - prediction
+        bound = LOAD_STEP_SIGMAS * sqrt(predicted)
+        self._learnt_value = self._y
+        if abs(error) <= bound:
+            return True
+        if self._y * self._y <= LOAD_STEP_SIGMAS * LOAD_STEP_SIGMAS * variance:
+            for i in range(3):
+                if i != LOAD_INDEX:
+                    p[i][LOAD_INDEX] = p[LOAD_INDEX][i] = 0.0
+            p[LOAD_INDEX][LOAD_INDEX] = self._load_prior
+        else:
+            self._learnt_value = prediction + math.copysign(bound, error)
+        return True
+
+    def load_torque(self, flux: float) -> tuple[float, float]:
+        """The fast fit's load M (N*m) and its standard error, with kM = ``flux`` (kE from the electrical estimate).
+
+        M = (M/J) * J and J = kM / (kM/J).
+        """
+        fast = self.fast
+        a, c = fast.theta[KM_J_INDEX], fast.theta[LOAD_INDEX]
+        if not a > 0.0:
+            return math.nan, math.nan
+        j = flux / a
+        sd = sqrt(max(fast.covariance[LOAD_INDEX][LOAD_INDEX], 0.0) * _inflation(fast))
+        return c * j, sd * abs(j)

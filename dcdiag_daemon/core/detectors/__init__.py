@@ -16,7 +16,7 @@ from typing import ClassVar
 
 from ..decision import FaultKind, Judgement
 from ..estimator import StateEstimator
-from ..parameters import ElectricalEstimate
+from ..isolation import Isolation
 from ..profile import DriveProfile
 from ..sample import Sample
 
@@ -44,23 +44,25 @@ class Detector:
 
 
 def default_detectors(profile: DriveProfile, estimator: StateEstimator | None = None,
-                      electrical: ElectricalEstimate | None = None) -> list[Detector]:
+                      isolation: Isolation | None = None) -> list[Detector]:
     """The detectors every drive gets, in the order their faults are reported.
 
-    ``estimator`` is the drive's state estimator and ``electrical`` its online
-    estimate of R, L, kE, where they run: updated before the detectors judge
-    each step, they give them the estimates.
+    ``estimator`` is the drive's state estimator and ``isolation`` the
+    isolation over its online parameter estimates, where they run: updated
+    before the detectors that read them judge each step.  The cause kinds
+    (7-14) come last: the isolation reads the measuring-system check's
+    decision of the same step.
     """
     from .consistency import ConsistencyDetector
     from .identifiability import IdentifiabilityDetector
     from .limits import LimitDetector
-    from .parameters import FluxChangeDetector, ResistanceChangeDetector
+    from .parameters import CAUSE_DETECTORS
     from .residual import ResidualDetector
 
     detectors: list[Detector] = [IdentifiabilityDetector(profile, estimator), ConsistencyDetector(profile),
                                  LimitDetector(profile)]
     if estimator is not None:
         detectors.append(ResidualDetector(profile, estimator))
-    if electrical is not None:
-        detectors += [ResistanceChangeDetector(electrical), FluxChangeDetector(electrical)]
+    if isolation is not None:
+        detectors += [cause(isolation) for cause in CAUSE_DETECTORS]
     return detectors

@@ -1,58 +1,81 @@
-"""A change of the winding resistance R or of the flux kE = kM, against the drive's own recent values.
+"""The cause kinds (7-14): each raises while the isolation (``core.isolation``) names its kind.
 
-Judged once per window of the electrical estimate (``core.parameters``) in
-which it learnt (excited motion); not judged otherwise ("not excited"), so a
-change seen in motion stays raised through a cruise or a dwell and clears
-only after enough excited windows show the parameter back at its level.
-The value is the relative change (0.23 for +23 %).
+Judged only on a step that brought evidence (an estimate learnt in excited
+motion, or the measuring-system symptom was judged); not judged otherwise
+("not excited"), so a cause seen in motion stays raised through a cruise or
+a dwell and clears only after enough evidence shows it gone.  A step with
+evidence fails for the named kind and passes for every other.  The value
+is the named change (docs/signatures.md: a relative change, 0.23 for +23 %;
+a current offset in A; a load in N*m); ``cause()`` says it in words with
+its uncertainty.
 """
 
 from __future__ import annotations
 
 import math
-from typing import ClassVar, Final
+from typing import Final
 
 from ..decision import FaultKind, Judgement
-from ..parameters import CHANGE_SIGMAS, KE_INDEX, R_INDEX, SETTLED_SIGMAS, ElectricalEstimate
+from ..isolation import Isolation
 from ..sample import Sample
 from . import Detector
 
-NOT_EXCITED: Final = Judgement(None, math.nan, "not excited")
+NO_EVIDENCE: Final = Judgement(None, math.nan, "not excited")
 
 
-class ParameterChangeDetector(Detector):
-    """Judges parameter ``index`` of ``estimate``, which the diagnosis updates before the detectors."""
+class CauseDetector(Detector):
+    """Judges whether ``isolation`` names this detector's kind; the diagnosis updates it before."""
 
-    index: ClassVar[int]
-
-    def __init__(self, estimate: ElectricalEstimate):
-        self._estimate = estimate
+    def __init__(self, isolation: Isolation):
+        self._isolation = isolation
 
     def judge(self, sample: Sample) -> Judgement:
-        e = self._estimate
-        if not e.fresh:
-            return NOT_EXCITED
-        z = e.z[self.index]
-        if math.isnan(z):
-            return NOT_EXCITED
-        bound = SETTLED_SIGMAS if e.changing else CHANGE_SIGMAS  # the estimate's hysteresis
-        return Judgement(abs(z) <= bound, e.relative[self.index], "")
+        iso = self._isolation
+        if not iso.fresh:
+            return NO_EVIDENCE
+        if iso.named == self.kind:
+            return Judgement(False, iso.size, "")
+        return Judgement(True, math.nan, "")
 
     def reset(self) -> None:
-        """The estimate itself restarts its window after a gap; its fits keep what they learnt."""
+        """The estimates restart their windows after a gap; what they learnt stays."""
 
     def cause(self) -> str:
-        e, i = self._estimate, self.index
-        name, unit = ("R", "ohm") if i == R_INDEX else ("kE = kM", "V*s/rad")
-        return (f"{name} {e.relative[i] * 100:+.0f} % +- {2.0 * e.standard_error(i) * 100:.2g} % "
-                f"(2 sigma; {e.level[i]:.4g} -> {e.fast.theta[i]:.4g} {unit})")
+        return self._isolation.cause()
 
 
-class ResistanceChangeDetector(ParameterChangeDetector):
+class ResistanceChangeDetector(CauseDetector):
     kind = FaultKind.RESISTANCE
-    index = R_INDEX
 
 
-class FluxChangeDetector(ParameterChangeDetector):
+class FluxChangeDetector(CauseDetector):
     kind = FaultKind.FLUX
-    index = KE_INDEX
+
+
+class FrictionChangeDetector(CauseDetector):
+    kind = FaultKind.FRICTION
+
+
+class InertiaChangeDetector(CauseDetector):
+    kind = FaultKind.INERTIA
+
+
+class LoadDetector(CauseDetector):
+    kind = FaultKind.LOAD
+
+
+class CurrentSensorDetector(CauseDetector):
+    kind = FaultKind.CURRENT_SENSOR
+
+
+class SpeedSensorDetector(CauseDetector):
+    kind = FaultKind.SPEED_SENSOR
+
+
+class PositionSensorDetector(CauseDetector):
+    kind = FaultKind.POSITION_SENSOR
+
+
+CAUSE_DETECTORS: Final = (ResistanceChangeDetector, FluxChangeDetector, FrictionChangeDetector,
+                          InertiaChangeDetector, LoadDetector, CurrentSensorDetector, SpeedSensorDetector,
+                          PositionSensorDetector)
