@@ -76,7 +76,8 @@ def test_each_visible_fault_raises_its_alarm_within_bounded_steps_and_clears(spe
     assert cleared and cleared[-1].time > raised[0].time
     decoded = [(a["DriveId"], str(a["Fault"])) for a in alarms]
     assert (1, kind.label) in decoded and (1, "cleared") in decoded
-    assert daemon.engine.drives()[0].active == ()
+    # a cause kind (7-14) clears only on evidence gathered in excited motion, seconds of it: not within this run
+    assert [k for k in daemon.engine.drives()[0].active if k < FaultKind.RESISTANCE] == []
 
 
 def test_three_axes_judged_together_only_the_faulty_one_alarms():

@@ -39,12 +39,12 @@ from .virtual_daemon import live_daemon
 
 PROFILES = load_profiles([DRIVES / "x-axis.yaml"])
 # what test_engine's every-fault log raises on the drive: its jam and sensor faults leave the model
-# (residual), its current-sensor offset moves R^ and kE^ (resistance, flux)
+# (residual), its jam's holding torque is an overload (load)
 DRIVE_KINDS = {FaultKind.UNIDENTIFIABLE, FaultKind.MEASURING_SYSTEM, FaultKind.LIMIT_EXCEEDED, FaultKind.NO_DATA,
-               FaultKind.RESIDUAL, FaultKind.RESISTANCE, FaultKind.FLUX}
-# A parameter change is judged against the drive's own level of seconds before (3 s of excited motion):
-# more than a freeze file's 2 s before the raise hold, so its file shows the change but cannot replay to it.
-CHANGE_KINDS = {FaultKind.RESISTANCE, FaultKind.FLUX}
+               FaultKind.RESIDUAL, FaultKind.LOAD}
+# A cause kind is judged against the drive's own level of seconds before (3 s of excited motion): more than
+# a freeze file's 2 s before the raise hold, so its file shows the change but cannot replay to it.
+CHANGE_KINDS = {kind for kind in FaultKind if kind >= FaultKind.RESISTANCE}
 T0 = 1_797_170_000.0
 BEFORE, AFTER = 2.0, 1.0
 

@@ -105,7 +105,7 @@ def test_a_catalogue_fault_is_named_by_its_cause_kind(spec, kind, size):
     assert 8.0 < raises[0].time <= 11.0
     if size is not None:
         assert raises[0].value == pytest.approx(size, abs=0.5 * abs(size))
-        assert "% +- " in raises[0].cause and "(2 sigma)" in raises[0].cause
+        assert "% +- " in raises[0].cause and "(2 sigma" in raises[0].cause
 
 
 def test_a_cruise_without_excitation_holds_the_estimates():

@@ -14,7 +14,9 @@ change": chi-square with one degree of freedom under no change.  The best
 hypothesis (the largest t_h, the smallest misfit x'Wx - t_h) is named where
 t_h > CHANGE_SIGMAS^2 (36: a normal variate beyond 6 sigma, 2e-9 per window),
 and stays named until its own t_h falls below SETTLED_SIGMAS^2 (9) in a
-window in which an estimate learnt: the evidence that it is gone.
+window in which an estimate learnt: the evidence that it is gone.  Nothing
+is named from the estimates before both have a level (``settled``: some
+seconds of excited motion after the start).
 
 Beside the estimates, the measuring-system check (kind 2, angle against
 speed) is a symptom only the speed and angle channels give.  While it is
@@ -30,7 +32,9 @@ The load M (N*m, from the mechanical fit's M/J and J = kM/(kM/J), kM = kE)
 is judged against what the profile allows (``allowed_load``): beyond it by
 CHANGE_SIGMAS standard errors, an overload (LOAD).  A drop of J (the inertia
 signature with s < 0) is a load that came off the shaft: lost load (LOAD);
-a rise of J is INERTIA.
+a rise of J is INERTIA.  Friction is named only where it rises: wear and
+a lack of lubrication raise it, and a drop of kfr/J alone is what a lost
+load leaves while the fast fit's kM/J, learnt only in ramps, catches up.
 """
 
 from __future__ import annotations
@@ -183,7 +187,9 @@ class Isolation:
         for a, i in enumerate(me_idx):
             for b, j in enumerate(me_idx):
                 cov[3 + a][3 + b] = me.change_covariance(i, j)
-        if not all(math.isfinite(v) for v in x):
+        # a change is measured from the drive's own level: none before both fits have one (the load needs none)
+        self.load, self.load_sd = me.load_torque(el.fast.theta[KE_INDEX])
+        if not (el.settled and me.settled and all(math.isfinite(v) for v in x)):
             self.statistics = [math.nan] * len(SIGNATURES)
             return
         wx = _solve(cov, x)
@@ -196,8 +202,6 @@ class Isolation:
                 self.statistics[h] = dwx * dwx / dwd
             else:
                 self.sizes[h] = self.statistics[h] = math.nan
-        kM = el.fast.theta[KE_INDEX]
-        self.load, self.load_sd = me.load_torque(kM)
 
     def _overloaded(self, bound: float) -> bool:
         return self.load_sd > 0.0 and (abs(self.load) - self.allowed_load) > bound * self.load_sd
@@ -212,6 +216,8 @@ class Isolation:
     def _decide(self, sensor_symptom: bool, learnt: bool, span: float) -> None:
         best, best_t = NO_HYPOTHESIS, 0.0
         for h, t in enumerate(self.statistics):
+            if h == FRICTION_CHANGE and not self.sizes[h] > 0.0:
+                continue  # friction rises with wear; a drop of kfr/J alone is another fault's trace (a lost load's)
             if t > best_t:
                 best, best_t = h, t
         current = self.hypothesis

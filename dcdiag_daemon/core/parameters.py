@@ -56,7 +56,8 @@ LEVEL_SECONDS: Final = 1.0  # of learnt windows between two snapshots of the slo
 LEVEL_DELAY: Final = 3  # the level is the slow fit as it was this many snapshots ago
 MECHANICAL_WINDOW: Final = 5 * DEFAULT_WINDOW
 LOAD_WALK_SHARE: Final = 0.005  # sigma of the load's random walk per s, a share of the stall acceleration
-REGRESSION_FLOOR_SHARE: Final = 0.01  # of a channel's full scale (I_max, w_max): see _noises
+REGRESSION_FLOOR_SHARE: Final = 0.1
+"""A row's readings are never counted as better than those at this share of full scale (I_max, w_max): see _noises."""
 LOAD_STEP_SIGMAS: Final = 5.0  # a row this far from the prediction: the load stepped within it
 
 R_INDEX: Final = 0
@@ -161,6 +162,11 @@ class ParameterEstimate:
                 del self._snapshots[0]
         self.level = self._snapshots[0] if len(self._snapshots) == LEVEL_DELAY else list(self.slow.theta)
 
+    @property
+    def settled(self) -> bool:
+        """Whether the level is the slow fit of LEVEL_DELAY snapshots ago: a change can be measured from it."""
+        return len(self._snapshots) == LEVEL_DELAY
+
     def change_covariance(self, i: int, j: int) -> float:
         """Covariance of the changes of parameters i and j, each in units of its ``scale``."""
         fast, slow = self.fast, self.slow
@@ -193,9 +199,13 @@ def _noises(profile: DriveProfile, current_resolution: float, speed_resolution: 
                                                                                              ChannelNoise]:
     """The current and speed channels' noise: eq. 8, never below that of a reading at REGRESSION_FLOOR_SHARE of full scale.
 
-    Without a floor a window at rest (readings of nearly 0) would claim a
-    nearly exact row and pin the fits to it (U0 above all, which would then
-    never follow a current-sensor offset).
+    Eq. 8's noise is relative: a reading near 0 would claim to be nearly
+    exact, and the windows at rest (I, omega, U near 0) would pin U0 = 0 with a
+    weight thousands of times a moving window's, so that after a current-sensor
+    offset the fit moves R (which the windows at rest cannot tell from U0) for
+    seconds before U0 follows.  A channel of accuracy class h is no better
+    than h of a tenth of its range near 0; the moving windows, whose readings
+    are larger, keep their relative noise.
     """
     h, lim = profile.accuracy, profile.limits
     floor_i = math.hypot(h.current / 3.0 * REGRESSION_FLOOR_SHARE * lim.current, current_resolution / sqrt(12.0))
