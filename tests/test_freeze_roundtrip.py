@@ -42,9 +42,6 @@ PROFILES = load_profiles([DRIVES / "x-axis.yaml"])
 # (residual), its jam's holding torque is an overload (load)
 DRIVE_KINDS = {FaultKind.UNIDENTIFIABLE, FaultKind.MEASURING_SYSTEM, FaultKind.LIMIT_EXCEEDED, FaultKind.NO_DATA,
                FaultKind.RESIDUAL, FaultKind.LOAD}
-# A cause kind is judged against the drive's own level of seconds before (3 s of excited motion): more than
-# a freeze file's 2 s before the raise hold, so its file shows the change but cannot replay to it.
-CHANGE_KINDS = {kind for kind in FaultKind if kind >= FaultKind.RESISTANCE}
 T0 = 1_797_170_000.0
 BEFORE, AFTER = 2.0, 1.0
 
@@ -116,7 +113,7 @@ def test_replay_keeps_a_file_per_raise_that_replays_to_the_same_fault(tmp_path):
     assert sorted((tmp_path / "freeze").iterdir()) == sorted([p for p, _, _ in files] + [header_of(p) for p in drives])
     assert_each_file_raises_its_fault(files)
     # with another profile of the drive (another gamma, say) the state is not loaded, and the report says why
-    path = next(p for p, kind, _ in files if kind is FaultKind.RESISTANCE)
+    path = next(p for p, kind, _ in files if kind is FaultKind.LOAD)
     replay = Replay([dataclasses.replace(PROFILES[0], gamma=PROFILES[0].gamma * 2)], 0x7E)
     replay_file(replay, str(path))
     assert replay.report()["state"] == {"file": str(header_of(path)), "drive": "x-axis", "applied": False,
@@ -200,7 +197,7 @@ def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name
     # clock, as it should, at moments no log holds.  (The daemon's times are its steady clock's, onto
     # which it moves the frames' stamps: the freeze files hold the frames so timed.)
     detectors = (FaultKind.UNIDENTIFIABLE, FaultKind.MEASURING_SYSTEM, FaultKind.LIMIT_EXCEEDED, FaultKind.RESIDUAL,
-                 FaultKind.RESISTANCE, FaultKind.FLUX, FaultKind.BUS)
+                 FaultKind.LOAD, FaultKind.BUS)
     expected = [next(f for f in files if f[1] is kind) for kind in detectors]
     assert_each_file_raises_its_fault(expected)
     out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "faults", "--state-dir", str(tmp_path), "--json"],
