@@ -97,9 +97,9 @@ def test_the_live_daemon_and_replay_send_the_same_alarm_frames_for_every_fault_k
     replayed = [decoded(d) for d in replayed_alarms(profiles, messages, tmp_path / "every-fault.log")]
     # drives/dcdiag.dbc's Fault values; node 1 is the x-axis, DriveId 0 the bus
     raised = {(a["DriveId"], a["Fault"]) for a in replayed if a["Fault"]}
-    # the jam and the sensor faults leave the model (residual); the jam's holding torque is an overload (load);
-    # the current offset goes to U0, no longer to R^ and kE^ (docs/signatures.md)
+    # the jam and the sensor faults leave the model (residual); the jam's holding torque is an overload (load),
+    # the speed gain names the speed sensor; the current offset goes to U0, no longer to R^ and kE^
     assert raised == {(1, int(FaultKind.UNIDENTIFIABLE)), (1, int(FaultKind.MEASURING_SYSTEM)),
                       (1, int(FaultKind.LIMIT_EXCEEDED)), (1, int(FaultKind.NO_DATA)), (0, int(FaultKind.BUS)),
-                      (1, int(FaultKind.RESIDUAL)), (1, int(FaultKind.LOAD))}
+                      (1, int(FaultKind.RESIDUAL)), (1, int(FaultKind.LOAD)), (1, int(FaultKind.SPEED_SENSOR))}
     assert sent == replayed

@@ -14,9 +14,13 @@ change": chi-square with one degree of freedom under no change.  The best
 hypothesis (the largest t_h, the smallest misfit x'Wx - t_h) is named where
 t_h > CHANGE_SIGMAS^2 (36: a normal variate beyond 6 sigma, 2e-9 per window),
 and stays named until its own t_h falls below SETTLED_SIGMAS^2 (9) in a
-window in which an estimate learnt: the evidence that it is gone.  Nothing
-is named from the estimates before both have a level (``settled``: some
-seconds of excited motion after the start).
+window in which an estimate learnt: the evidence that it is gone.  It is
+revised where another hypothesis's t_h exceeds its own by CHANGE_SIGMAS^2
+over CONFIRM_SECONDS (the mechanical fit follows a change later).  An
+equation's changes count once its fit has a level (``settled``: some seconds
+of excited motion after the start; the mechanical fit learns only where the
+plan accelerates the drive): until then they are unknown, and the
+signatures are fitted to the other equation's alone.
 
 Beside the estimates, the measuring-system check (kind 2, angle against
 speed) is a symptom only the speed and angle channels give.  While it is
@@ -63,6 +67,9 @@ CURRENT_INNOVATION_BOUND: Final = 1.0 + CHANGE_SIGMAS * sqrt(2.0 / INNOVATION_ME
 the filter's process noise is drawn from the tolerance bands, so a serviceable drive stays below 1."""
 SENSOR_CONFIRM_SECONDS: Final = 1.0
 """The measuring-system symptom names the angle after this long without a sign of the speed reading."""
+
+UNKNOWN_VARIANCE: Final = 1e12
+"""The variance given to the changes of an equation whose fit has no level yet: far beyond any relative change."""
 
 # Components of the change vector
 N_CHANGES: Final = 5
@@ -187,9 +194,17 @@ class Isolation:
         for a, i in enumerate(me_idx):
             for b, j in enumerate(me_idx):
                 cov[3 + a][3 + b] = me.change_covariance(i, j)
-        # a change is measured from the drive's own level: none before both fits have one (the load needs none)
+        # a change is measured from the drive's own level: an equation whose fit has none yet says nothing
+        # (its components unknown: the signatures are fitted to the other's), neither has one: nothing is judged
         self.load, self.load_sd = me.load_torque(el.fast.theta[KE_INDEX])
-        if not (el.settled and me.settled and all(math.isfinite(v) for v in x)):
+        for settled, components in ((el.settled, range(3)), (me.settled, range(3, N_CHANGES))):
+            if not settled:
+                for k in components:
+                    x[k] = 0.0
+                    for j in range(N_CHANGES):
+                        cov[k][j] = cov[j][k] = 0.0
+                    cov[k][k] = UNKNOWN_VARIANCE
+        if not ((el.settled or me.settled) and all(math.isfinite(v) for v in x)):
             self.statistics = [math.nan] * len(SIGNATURES)
             return
         wx = _solve(cov, x)
@@ -244,6 +259,15 @@ class Isolation:
                 self._candidate, self._confirmed = NO_HYPOTHESIS, 0.0
             elif candidate in (SENSOR_HYPOTHESIS, LOAD_HYPOTHESIS) or self._confirm(candidate, span):
                 current = candidate
+        elif 0 <= current < len(SIGNATURES) and learnt:
+            # revised where another signature explains the changes better by CHANGE_SIGMAS^2 (the likelihood ratio
+            # of the two): the mechanical fit, learning in accelerations only, follows a change seconds after the
+            # electrical, and until it does an R that moved alone and a current gain look alike
+            if best >= 0 and best != current and best_t - self.statistics[current] > CHANGE_SIGMAS * CHANGE_SIGMAS:
+                if self._confirm(best, span):
+                    current = best
+            else:
+                self._candidate, self._confirmed = NO_HYPOTHESIS, 0.0
         self.hypothesis = current
         self.named = self._kind(current, sensor_symptom)
         if 0 <= current < len(SIGNATURES):

@@ -24,7 +24,10 @@ not tell the parameters apart (a cruise at one speed and current).
   row that the fit's prediction cannot explain (beyond
   ``LOAD_STEP_SIGMAS``: the load stepped within it) reopens M/J to its
   prior where the drive does not accelerate (``MechanicalEstimate._admit``).
-  kM/J and kfr/J keep their memory meanwhile.
+  kM/J and kfr/J are learnt only from rows in which the plan moved (a
+  commanded acceleration): at a constant plan a load step's transient
+  accelerates the drive too, and would be read as kM/J; such a row gives
+  the load alone, and the fit is "not excited" there.
 
 A change is the fast estimate's departure from the level: the slow fit as
 it was some seconds ago (``LEVEL_DELAY`` snapshots, one per
@@ -92,7 +95,9 @@ class ParameterEstimate:
         self.judged = judged
         self.floor = [0.0] * len(nominal)  # a variance each change's carries beyond the fits' (scale units)
         self.level = list(nominal)  # the values the fast fit is compared with
+        self.level_covariance = [[prior[i] if i == j else 0.0 for j in range(len(prior))] for i in range(len(prior))]
         self._snapshots: list[list[float]] = []
+        self._snapshot_covariances: list[list[list[float]]] = []  # each snapshot's covariance, as the fit had it
         self._since_snapshot = 0
         self._level_every = max(1, int(round(LEVEL_SECONDS / span)))
         self.changing = False
@@ -126,6 +131,10 @@ class ParameterEstimate:
         self._learnt_value = self._y
         return True
 
+    def _load_alone_row(self) -> bool:
+        """Whether the row just closed told only an unknown input: it advances the level's clock all the same."""
+        return False
+
     def scale(self, index: int) -> float:
         """What a change of parameter ``index`` is measured in: its level (a relative change)."""
         return self.level[index]
@@ -140,8 +149,10 @@ class ParameterEstimate:
         if not (var_fast > 0.0 and var_slow > 0.0):  # readings of exactly 0 at rest, no resolution known: no row
             return False
         learnt = self._admit(fast, var_fast) and fast.update(self._phi, self._learnt_value, 1.0 / var_fast)
-        if not (self.changing or self.hold):
-            if self._admit(slow, var_slow) and slow.update(self._phi, self._learnt_value, 1.0 / var_slow):
+        # a change stops the slow fit only once a level is there to measure it from: before, the fit settles
+        if not ((self.changing or self.hold) and self.settled):
+            if self._admit(slow, var_slow) and slow.update(self._phi, self._learnt_value, 1.0 / var_slow) \
+                    or self._load_alone_row():
                 self._snapshot()
         if learnt:
             self.learnt += 1
@@ -154,13 +165,21 @@ class ParameterEstimate:
         The slow fit itself moves towards a new value for the second or two a
         change takes to be seen; its values from before do not.
         """
+        slow = self.slow
+        inflation = _inflation(slow)
         self._since_snapshot += 1
         if self._since_snapshot >= self._level_every:
             self._since_snapshot = 0
-            self._snapshots.append(list(self.slow.theta))
+            self._snapshots.append(list(slow.theta))
+            self._snapshot_covariances.append([[v * inflation for v in row] for row in slow.covariance])
             if len(self._snapshots) > LEVEL_DELAY:
                 del self._snapshots[0]
-        self.level = self._snapshots[0] if len(self._snapshots) == LEVEL_DELAY else list(self.slow.theta)
+                del self._snapshot_covariances[0]
+        if self.settled:
+            self.level, self.level_covariance = self._snapshots[0], self._snapshot_covariances[0]
+        else:
+            self.level = list(slow.theta)
+            self.level_covariance = [[v * inflation for v in row] for row in slow.covariance]
 
     @property
     def settled(self) -> bool:
@@ -168,9 +187,15 @@ class ParameterEstimate:
         return len(self._snapshots) == LEVEL_DELAY
 
     def change_covariance(self, i: int, j: int) -> float:
-        """Covariance of the changes of parameters i and j, each in units of its ``scale``."""
-        fast, slow = self.fast, self.slow
-        c = fast.covariance[i][j] * _inflation(fast) + slow.covariance[i][j] * _inflation(slow)
+        """Covariance of the changes of parameters i and j, each in units of its ``scale``.
+
+        The level's is the slow fit's covariance when it was the level: a
+        level taken before the rows told two parameters apart (kE from U0 at
+        one speed) is that uncertain along them, however well the slow fit
+        knows them since.
+        """
+        fast = self.fast
+        c = fast.covariance[i][j] * _inflation(fast) + self.level_covariance[i][j]
         return c / (self.scale(i) * self.scale(j)) + (self.floor[i] if i == j else 0.0)
 
     def change(self, index: int) -> float:
@@ -258,22 +283,43 @@ class MechanicalEstimate(ParameterEstimate):
         # kfr may be 0 in a profile: its prior then spans the friction a tenth of the stall torque gives at top speed
         friction_sd = INITIAL_SHARE * b if b > 0.0 else 0.1 * stall / profile.limits.speed
         super().__init__([a, b, 0.0], [INITIAL_SHARE * a, friction_sd, stall], window, (KM_J_INDEX, KFR_J_INDEX))
+        self._plan_low = math.inf  # the planned speed's range over the open window
+        self._plan_high = -math.inf
+        self.commanded = True  # whether the plan moved within the last row (or no plan is known)
+
+    def update(self, sample: Sample) -> bool:
+        p = sample.planned_speed
+        if p < self._plan_low:
+            self._plan_low = p
+        if p > self._plan_high:
+            self._plan_high = p
+        return super().update(sample)
 
     def _row(self) -> bool:
         w, phi = self.window, self._phi
         phi[0], phi[1], phi[2] = w.mechanical_regressors
         self._y = w.mechanical_value
+        low, high = self._plan_low, self._plan_high
+        self._plan_low, self._plan_high = math.inf, -math.inf
+        # a plan that moved by more than the speed reading can tell: the drive was told to accelerate
+        self.commanded = not high >= low or (high - low) ** 2 > w.speed_noise.variance(high)
         return True
 
     def _variance(self, theta: list[float]) -> float:
         return self.window.mechanical_variance(theta)
 
     def _admit(self, fit: RecursiveLeastSquares, variance: float) -> bool:
-        """Walk the load; a row the fit cannot explain is a load step where the drive does not accelerate.
+        """Walk the load; a row at a constant plan, or without acceleration, tells the load alone.
 
-        At a standstill or a cruise (a mean acceleration within the row's
-        noise) only the load can explain a row far from the prediction: M/J is
-        reopened to its prior and learns it.  Where the drive accelerates, a
+        At a constant plan (cruise, standstill) the row reads
+        (kM/J)*I = (kfr/J)*omega + M/J + (a load step's transient) at one
+        speed: with the load free to step (a cutting cycle, a conveyor) it
+        cannot tell kM/J or kfr/J from the load (a load step at a cruise learnt
+        as kM/J made the 100 W servo's kM/J fall by 97 %), so it gives the load
+        alone (``_load_alone``) and the fit does not learn (False).  A
+        commanded row without acceleration (its mean within
+        ``LOAD_STEP_SIGMAS`` of the row's noise) reopens M/J to its prior, so
+        that the row moves the load alone.  Where the drive accelerates, a
         change of J (the acceleration's factor) explains it as well as a load
         step: the row is learnt with its error clipped to ``LOAD_STEP_SIGMAS``,
         so that a change of kM/J that every ramp repeats is learnt within a
@@ -282,6 +328,16 @@ class MechanicalEstimate(ParameterEstimate):
         """
         p, phi = fit.covariance, self._phi
         p[LOAD_INDEX][LOAD_INDEX] += self._load_walk
+        self._learnt_value = self._y
+        if not self.commanded:
+            self._load_alone(fit, variance)
+            return False
+        if self._y * self._y <= LOAD_STEP_SIGMAS * LOAD_STEP_SIGMAS * variance:
+            for i in range(3):
+                if i != LOAD_INDEX:
+                    p[i][LOAD_INDEX] = p[LOAD_INDEX][i] = 0.0
+            p[LOAD_INDEX][LOAD_INDEX] = self._load_prior
+            return True
         predicted = variance
         for i in range(3):
             for j in range(3):
@@ -289,17 +345,31 @@ class MechanicalEstimate(ParameterEstimate):
         prediction = phi[0] * fit.theta[0] + phi[1] * fit.theta[1] + phi[2] * fit.theta[2]
         error = self._y - prediction
         bound = LOAD_STEP_SIGMAS * sqrt(predicted)
-        self._learnt_value = self._y
-        if abs(error) <= bound:
-            return True
-        if self._y * self._y <= LOAD_STEP_SIGMAS * LOAD_STEP_SIGMAS * variance:
-            for i in range(3):
-                if i != LOAD_INDEX:
-                    p[i][LOAD_INDEX] = p[LOAD_INDEX][i] = 0.0
-            p[LOAD_INDEX][LOAD_INDEX] = self._load_prior
-        else:
+        if abs(error) > bound:
             self._learnt_value = prediction + math.copysign(bound, error)
         return True
+
+    def _load_alone_row(self) -> bool:
+        """A row at a constant plan: the level is the slow fit as it was LEVEL_DELAY * LEVEL_SECONDS of the drive's
+        motion ago, not of its rarer accelerations (the level's own covariance says how much it knew then)."""
+        return not self.commanded
+
+    def _load_alone(self, fit: RecursiveLeastSquares, variance: float) -> None:
+        """The load that explains the row at the fit's kM/J and kfr/J, with its covariance; those two unchanged.
+
+        M/J = (phi_a*(kM/J) + phi_b*(kfr/J) - y) / -phi_c, a linear function of
+        the two and of the row's noise: its variance and its covariance with
+        them follow from theirs.
+        """
+        p, theta, phi = fit.covariance, fit.theta, self._phi
+        c = -phi[LOAD_INDEX]
+        theta[LOAD_INDEX] = (phi[0] * theta[0] + phi[1] * theta[1] - self._y) / c
+        spread = variance
+        for i in range(2):
+            cov = (phi[0] * p[0][i] + phi[1] * p[1][i]) / c
+            p[i][LOAD_INDEX] = p[LOAD_INDEX][i] = cov
+            spread += phi[i] * (phi[0] * p[0][i] + phi[1] * p[1][i])
+        p[LOAD_INDEX][LOAD_INDEX] = spread / (c * c)
 
     def load_torque(self, flux: float) -> tuple[float, float]:
         """The fast fit's load M (N*m) and its standard error, with kM = ``flux`` (kE from the electrical estimate).
