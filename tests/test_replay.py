@@ -10,6 +10,8 @@ import cantools
 from canopen.emcy import EmcyConsumer
 import pytest
 
+from dcdiag_daemon.core.decision import FaultKind
+
 from .conftest import DRIVES
 
 X_AXIS = str(DRIVES / "x-axis.yaml")
@@ -51,7 +53,8 @@ def test_jam_replays_as_the_right_fault_at_the_right_log_time(logs, suffix, tmp_
     cli("replay", str(logs[suffix][1]), "--profiles", X_AXIS, "--report", str(report), "--output", str(alarms))
     (drive,) = json.loads(report.read_text())["drives"]
     kinds = [f["kind"] for f in drive["faults"]]
-    assert sorted(kinds) == ["residual", "unidentifiable"]  # a held shaft leaves the model: residual too
+    # a held shaft leaves the model: residual too; the torque that holds it is an overload (load)
+    assert sorted(kinds) == ["load", "residual", "unidentifiable"]
     fault = drive["faults"][kinds.index("unidentifiable")]
     # jam from 1 s to 2 s of log time; raised within 50 steps, cleared after the jam ends
     assert 1.0 <= fault["raised_offset"] <= 1.05
@@ -65,15 +68,17 @@ def test_alarm_log_of_a_replay_decodes_with_cantools(logs, tmp_path):
     cli("replay", str(logs[".log"][1]), "--profiles", X_AXIS, "--output", str(alarms))
     frames = [line.split()[2] for line in alarms.read_text().splitlines()]
     decoded = [DB.decode_message(int(f.split("#")[0], 16), bytes.fromhex(f.split("#")[1])) for f in frames]
-    # as the daemon: the error reset of its start, then the jam raised and cleared (eq. 19 and the residual);
-    # a CANopen master following them (canopen's EmcyConsumer) holds nothing at the end
+    # as the daemon: the error reset of its start, then the jam raised and cleared (eq. 19 and the residual)
+    # and the overload raised (load); a CANopen master following them (canopen's EmcyConsumer) holds at the end
+    # what is still active: the overload, cleared only on evidence from excited motion, which the log's last
+    # second after the jam does not hold
     assert (decoded[0]["DriveId"], str(decoded[0]["Fault"])) == (0, "cleared")
     assert {(d["DriveId"], str(d["Fault"])) for d in decoded[1:]} == {(1, "cleared"), (1, "residual"),
-                                                                      (1, "unidentifiable")}
+                                                                      (1, "unidentifiable"), (1, "load")}
     master = EmcyConsumer()
     for f in frames:
         master.on_emcy(int(f.split("#")[0], 16), bytes.fromhex(f.split("#")[1]), 0.0)
-    assert master.active == []
+    assert [e.code for e in master.active] == [0xFF00 + int(FaultKind.LOAD)]
 
 
 CANDUMP_LINE = re.compile(r"^\(\d+\.\d{6}\) [a-z0-9]+ [0-9A-F]{3}#(?:[0-9A-F]{2}){0,8}(?: [RT])?$")

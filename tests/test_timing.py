@@ -153,8 +153,9 @@ def test_jitter_and_batches_change_no_verdict_of_a_healthy_drive_nor_of_a_jam(co
     assert FaultKind.UNIDENTIFIABLE in raised and FaultKind.NO_DATA not in raised
     disturbed, _ = run(profile, as_a_loaded_gateway(jammed))
     assert_same_verdicts(reference, disturbed)
-    # every fault raised is cleared at the end, the last after the jam ended (at 2 s)
-    for kind in raised:
+    # every fault of kinds 1-6 raised is cleared at the end, the last after the jam ended (at 2 s); the jam's
+    # overload (load, a cause kind) clears only on evidence from excited motion, seconds of it
+    for kind in (k for k in raised if k < FaultKind.RESISTANCE):
         assert [tr for k, tr, _ in disturbed if k is kind][-1] is Transition.CLEAR
     assert disturbed[-1][2] > START + 2.0
 

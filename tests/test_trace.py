@@ -36,7 +36,8 @@ def number(text):
 def test_columns(traced):
     _, rows, _, _ = traced
     assert list(rows[0]) == list(STEP_COLUMNS) + ["unidentifiable", "measuring_system", "limit_exceeded", "residual",
-                                                    "resistance", "flux"]
+                                                    "resistance", "flux", "friction", "inertia", "load",
+                                                    "current_sensor", "speed_sensor", "position_sensor"]
 
 
 def test_rows_agree_with_the_report(traced):
@@ -52,14 +53,15 @@ def test_rows_agree_with_the_report(traced):
     assert least["eq19"] == "-inf" == drive["minimum_eq19"]
     assert float(least["time"]) == drive["minimum_eq19_time"]
     # each fault's name is in the faults column from the raise to the clear the report gives
-    assert sorted(f["kind"] for f in drive["faults"]) == ["residual", "unidentifiable"]  # the jam leaves the model
+    # the jam leaves the model; the torque that holds the shaft is an overload (load), still active at the end
+    assert sorted(f["kind"] for f in drive["faults"]) == ["load", "residual", "unidentifiable"]
     for fault in drive["faults"]:
         active = [fault["kind"] in r["faults"].split("+") for r in rows]
         on = [float(r["time"]) for r, now, before in zip(rows[1:], active[1:], active) if now and not before]
         off = [float(r["time"]) for r, now, before in zip(rows[1:], active[1:], active) if before and not now]
         # (the report's times are those of the frame that completed the step: within its 1 ms)
-        assert len(on) == len(off) == 1
-        assert 0 <= fault["raised"] - on[0] < 1e-3 and 0 <= fault["cleared"] - off[0] < 1e-3
+        assert len(on) == 1 and len(off) == (fault["cleared"] is not None) and active[-1] == (not off)
+        assert 0 <= fault["raised"] - on[0] < 1e-3 and all(0 <= fault["cleared"] - t < 1e-3 for t in off)
     assert all(r["unidentifiable"] == r["eq19"] for r in rows)
 
 
