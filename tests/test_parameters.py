@@ -10,7 +10,7 @@ from dcdiag_daemon.core.calibration_runs import run_trajectory
 from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.core.diagnosis import DriveDiagnosis
 from dcdiag_daemon.core.faults import parse_fault
-from dcdiag_daemon.core.isolation import CURRENT_GAIN, SIGNATURES, SPEED_GAIN, _solve
+from dcdiag_daemon.core.isolation import CURRENT_GAIN, SIGNATURES, SPEED_GAIN, _factor, _solve
 from dcdiag_daemon.core.parameters import KE_INDEX, KM_J_INDEX, R_INDEX, ElectricalEstimate, MechanicalEstimate
 from dcdiag_daemon.core.sample import Sample
 from dcdiag_daemon.core.simulator import DriveSimulator
@@ -50,7 +50,7 @@ def test_signatures_by_hand():
     x = [1 / 1.1 - 1, 0.0, 0.0, 1 / 1.1 - 1, 0.0]
     eye = [[1.0 if i == j else 0.0 for j in range(5)] for i in range(5)]
     d = SIGNATURES[CURRENT_GAIN]
-    wx, wd = _solve(eye, x), _solve(eye, list(d))
+    wx, wd = _solve(_factor(eye), x), _solve(_factor(eye), d)
     size = sum(a * b for a, b in zip(d, wx)) / sum(a * b for a, b in zip(d, wd))
     assert size == pytest.approx(0.0909, abs=1e-4)  # (0.0909 + 0.0909) / 2
     # speed gain g = +5 %: kE by 1/1.05, kM/J by 1.05: its own direction fits, the flux's (same signs) does not
@@ -61,6 +61,18 @@ def test_signatures_by_hand():
         dwx = sum(a * b for a, b in zip(d, x))
         t[h] = dwx * dwx / sum(a * a for a in d)
     assert t[SPEED_GAIN] == pytest.approx((0.0476 + 0.05) ** 2 / 2, rel=1e-2) and t[1] < 1e-4
+
+
+def test_a_matrix_factored_once_solves_by_hand_with_a_row_swap_and_says_when_it_is_singular():
+    # 0*x + 2*y = 2, x + y = 3: the first pivot is zero, the rows swap; y = 1, x = 2
+    factored = _factor([[0.0, 2.0], [1.0, 1.0]])
+    assert _solve(factored, [2.0, 3.0]) == [2.0, 1.0]
+    # the same factors serve another right-hand side: 2*y = 4, x + y = 1 -> y = 2, x = -1
+    assert _solve(factored, [4.0, 1.0]) == [-1.0, 2.0]
+    # 3x3 by hand: [[2,1,0],[1,3,1],[0,1,2]] (1,1,1)^T = (3,5,3)
+    assert _solve(_factor([[2.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 2.0]]), [3.0, 5.0, 3.0]) == \
+        pytest.approx([1.0, 1.0, 1.0], rel=1e-15)
+    assert _factor([[1.0, 2.0], [2.0, 4.0]]) is None
 
 
 def test_a_serviceable_drive_is_estimated_after_10_s_of_cnc_and_raises_no_cause():

@@ -44,6 +44,7 @@ load leaves while the fast fit's kM/J, learnt only in ramps, catches up.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from math import sqrt
 from typing import Final
 
@@ -103,23 +104,45 @@ def allowed_load(profile: DriveProfile) -> float:
     return ALLOWED_LOAD_SHARE * profile.motor.kM * profile.limits.current
 
 
-def _solve(matrix: list[list[float]], vector: list[float]) -> list[float]:
-    """matrix^-1 vector by Gaussian elimination with partial pivoting; nan where the matrix is singular."""
-    n = len(vector)
-    a = [list(matrix[i]) + [vector[i]] for i in range(n)]
+def _factor(matrix: list[list[float]]) -> tuple[list[list[float]], list[int]] | None:
+    """``matrix`` taken apart once by Gaussian elimination with partial pivoting, for ``_solve`` with several
+    right-hand sides: the eliminated rows (the multipliers below the diagonal) and the rows' order; None
+    where the matrix is singular."""
+    n = len(matrix)
+    a = [list(row) for row in matrix]
+    order = list(range(n))
     for col in range(n):
-        pivot = max(range(col, n), key=lambda r: abs(a[r][col]))
-        if not abs(a[pivot][col]) > 0.0:
-            return [math.nan] * n
+        pivot, largest = col, abs(a[col][col])
+        for r in range(col + 1, n):
+            if abs(a[r][col]) > largest:
+                pivot, largest = r, abs(a[r][col])
+        if not largest > 0.0:
+            return None
         a[col], a[pivot] = a[pivot], a[col]
+        order[col], order[pivot] = order[pivot], order[col]
         for r in range(col + 1, n):
             f = a[r][col] / a[col][col]
-            for c in range(col, n + 1):
+            for c in range(col + 1, n):
                 a[r][c] -= f * a[col][c]
+            a[r][col] = f
+    return a, order
+
+
+def _solve(factored: tuple[list[list[float]], list[int]], vector: Sequence[float]) -> list[float]:
+    """matrix^-1 vector, ``factored`` being ``_factor(matrix)``: the same operations, in the same order, as
+    eliminating the matrix with ``vector`` beside it, so the same result to the last bit."""
+    a, order = factored
+    n = len(order)
+    y = [vector[i] for i in order]
+    for col in range(n):
+        for r in range(col + 1, n):
+            y[r] -= a[r][col] * y[col]
     out = [0.0] * n
     for r in range(n - 1, -1, -1):
-        s = a[r][n] - sum(a[r][c] * out[c] for c in range(r + 1, n))
-        out[r] = s / a[r][r]
+        total = 0.0
+        for c in range(r + 1, n):
+            total += a[r][c] * out[c]
+        out[r] = (y[r] - total) / a[r][r]
     return out
 
 
@@ -207,9 +230,14 @@ class Isolation:
         if not ((el.settled or me.settled) and all(math.isfinite(v) for v in x)):
             self.statistics = [math.nan] * len(SIGNATURES)
             return
-        wx = _solve(cov, x)
+        factored = _factor(cov)  # once: eight right-hand sides
+        if factored is None:  # singular
+            for h in range(len(SIGNATURES)):
+                self.sizes[h] = self.statistics[h] = math.nan
+            return
+        wx = _solve(factored, x)
         for h, d in enumerate(SIGNATURES):
-            wd = _solve(cov, list(d))
+            wd = _solve(factored, d)
             dwd = sum(d[i] * wd[i] for i in range(N_CHANGES))
             dwx = sum(d[i] * wx[i] for i in range(N_CHANGES))
             if dwd > 0.0 and math.isfinite(dwx):
