@@ -249,14 +249,22 @@ def latency(steps: int) -> dict:
         if msg.arbitration_id == alarm_can_id(DEFAULT_NODE_ID):
             alarms.append(msg)
     sender.shutdown()
-    # after the last frame the drives fall silent: their "no data" alarms follow the expected ones
-    matched = [a for a, (_, node, code) in zip(alarms, expected)
-               if ALARM_STRUCT.unpack(a.data)[2:4] == (node, code)]
+    # Each expected alarm is the next frame with its drive and code.  Between them go the other active
+    # drives' EMCY again after each error reset (alarms.py, 3.: what a master's list needs), which no
+    # step completes: a re-announced drive is active, so its own next expected frame is its clear and
+    # is not mistaken for it.  After the last frame the drives fall silent: their "no data" alarms follow.
+    matched = []  # (alarm frame, index of the frame that completed its step)
+    frames_left = iter(alarms)
+    for i, node, code in expected:
+        alarm = next((a for a in frames_left if ALARM_STRUCT.unpack(a.data)[2:4] == (node, code)), None)
+        if alarm is None:
+            break
+        matched.append((alarm, i))
     if len(matched) != len(expected):
-        raise RuntimeError(f"{len(alarms)} alarm frames for {len(expected)} expected, {len(matched)} as expected")
-    latencies = [a.timestamp - sent_at[i] for a, (i, _, _) in zip(alarms, expected)]
+        raise RuntimeError(f"{len(alarms)} alarm frames for {len(expected)} expected, {len(matched)} found in order")
+    latencies = [a.timestamp - sent_at[i] for a, i in matched]
     raises = [x for x, (_, _, code) in zip(latencies, expected) if code != FaultKind.CLEARED]
-    return {"alarms": len(latencies), "raises": len(raises), "steps": steps,
+    return {"alarms": len(latencies), "alarm_frames": len(alarms), "raises": len(raises), "steps": steps,
             "frames_per_s": round(len(frames) / (steps * step)), "alarms_per_s": round(len(latencies) / (steps * step)),
             "p50_ms": _ms(statistics.median(latencies)), "p99_ms": _ms(_quantile(latencies, 0.99)),
             "max_ms": _ms(max(latencies)), "raise_p50_ms": _ms(statistics.median(raises)),
