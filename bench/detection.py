@@ -60,7 +60,7 @@ from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.core.diagnosis import DriveDiagnosis, FaultEvent
 from dcdiag_daemon.core.estimator import Resolution
 from dcdiag_daemon.core.fault_cases import FaultCase
-from dcdiag_daemon.core.parameters import KE_INDEX, R_INDEX
+from dcdiag_daemon.core.parameters import KE_INDEX, KFR_J_INDEX, KM_J_INDEX, R_INDEX
 from dcdiag_daemon.core.profile import DriveProfile, MotorParameters
 from dcdiag_daemon.core.sample import Sample
 from dcdiag_daemon.core.simulator import DriveSimulator
@@ -221,8 +221,17 @@ def resolution_of(profile: DriveProfile) -> dict[str, float]:
 
 
 def _estimates(diagnosis: DriveDiagnosis) -> dict[str, float]:
-    e = diagnosis.electrical
-    return {} if e is None else {"R": e.fast.theta[R_INDEX], "kE": e.fast.theta[KE_INDEX]}
+    """The daemon's fast estimates: R and kE from the electrical fit; J = kM / (kM/J) and kfr = (kfr/J) * J
+    from the mechanical one, with kM = kE (the electrical fit's)."""
+    e, m = diagnosis.electrical, diagnosis.mechanical
+    if e is None:
+        return {}
+    kE = e.fast.theta[KE_INDEX]
+    out = {"R": e.fast.theta[R_INDEX], "kE": kE}
+    if m is not None:
+        J = kE / m.fast.theta[KM_J_INDEX]
+        out.update({"kfr": m.fast.theta[KFR_J_INDEX] * J, "J": J})
+    return out
 
 
 def judge_task(task: Task) -> list[Outcome]:
@@ -450,7 +459,7 @@ def target_lines(faulty: Sequence[Outcome], serviceable: Sequence[Outcome], case
             continue
         share = float(np.mean(np.array(errors) <= bound))
         lines.append(f"- {name} within ±{bound:.0%} after {ESTIMATE_AT:g} s of cnc: "
-                     f"{'**met**' if share == 1.0 else '**missed**'} in {100 * share:.1f} % of {len(errors)} runs "
+                     f"{'**met**' if share == 1.0 else '**not met**'}: {100 * share:.1f} % of {len(errors)} runs within it "
                      f"(worst {100 * max(errors):.2f} %)")
     return lines
 
