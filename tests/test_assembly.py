@@ -165,6 +165,15 @@ def test_the_step_clock_goes_on_over_a_silence_and_restarts_only_off_its_schedul
     assert steps_of(b, [(0.0, 1), (0.001, 2), (0.011, 102)])[-1] == (False, pytest.approx(0.011))
 
 
+def test_syncs_received_faster_than_the_step_keep_their_steps_continuous_by_the_counter():
+    # a log played as a burst: 3,000 SYNCs 0.05 ms apart, the counter advancing by one each time; the
+    # step clock (1 ms a step) runs ahead of the stamps and restarts from one whenever it is more than
+    # the timeout ahead, but the counter says each SYNC is the next step: none lost, none judged afresh
+    a = StepAssembler(ROLES, T, sync=True, timeout=0.05)
+    got = steps_of(a, [(k * 5e-5, k % 240 + 1) for k in range(3000)])
+    assert len(got) == 3000 and all(c for c, _ in got[1:]) and a.lost == 0
+
+
 def test_a_repeated_sync_is_the_same_step():
     a = StepAssembler(ROLES, T, sync=True)
     a.on_sync(0.0, 4)

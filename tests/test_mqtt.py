@@ -292,7 +292,9 @@ def test_broker_restart_mid_run_loses_and_duplicates_no_fault_event(tmp_path, de
     daemon = start_daemon(broker.url, duration=200)
     journal = JournalReader(daemon)
     try:
-        wait_until(lambda: len(published_faults(recorder)) >= 2, 90)  # a jam raised and cleared, live
+        # a jam's faults raised, and all said so far heard live (a jam raises three at once: one still on its
+        # way as the broker stops would be heard later, historical, and nothing here could tell it from lost)
+        wait_until(lambda: 2 <= len(journal.faults()) == len(published_faults(recorder)), 90)
         broker.stop()
         during = len(journal.faults())
         wait_until(lambda: len(journal.faults()) >= during + 2, 90)  # the next jam while the broker is away

@@ -122,11 +122,14 @@ class StepAssembler:
                 steps = advance + wrap * max(0, round((elapsed / step - advance) / wrap))
                 if steps == 0:
                     return  # the same SYNC again (a log's duplicate): its step goes on
-                # off its schedule by more than the timeout: it follows a pause of the producer (or a
-                # counter started anew), and its step is not on the old schedule
-                restart = abs(elapsed - steps * step) > self.timeout
-                # nor T after the last where the silence was so long that the turns were a guess
-                afresh = restart or 2 * elapsed > wrap * step
+                # off its schedule by more than the timeout: the clock starts afresh from this stamp
+                off = elapsed - steps * step
+                restart = abs(off) > self.timeout
+                # late by that much, it follows a pause of the producer: its step is not T after the last;
+                # nor where the silence was so long that the turns were a guess.  Early by that much
+                # (frames received faster than the profile's step: a log played as a burst, a producer
+                # on another period), the counter still says which step it is: the steps go on
+                afresh = off > self.timeout or 2 * elapsed > wrap * step
             elif elapsed - step <= self.tolerance:
                 steps, afresh, restart = 1, False, False
             else:

@@ -366,7 +366,9 @@ def settle(d: Daemon, tag: str) -> list[dict]:
     """
     plays = []
     for n in range(5):
-        active = [k for k in d.snap()["active"] if k != "no_data"]
+        # the jam's cause (load) clears only on evidence from motion that the load is gone, which these
+        # short logs do not give: it stays raised from the first jam on, and only the judged faults count here
+        active = [k for k in d.snap()["active"] if k not in ("no_data", "load")]
         if not active:
             break
         plays.append(judge_log(d, "healthy", f"{tag}-settle{n + 1}"))

@@ -358,9 +358,12 @@ def test_the_logs_are_what_they_claim(run):
     """The simulated logs as replay judges them: the healthy one is healthy, the others jam."""
     sim = run["_simulated"]
     assert expected_transitions(sim["healthy"]) == []
-    for name in ("faulty", "short"):  # a held shaft leaves the drive's model too: residual beside eq. 19
+    # a held shaft leaves the drive's model too: residual beside eq. 19; and its torque is an overload, the
+    # cause named (load), which clears only on evidence from motion that the load is gone: not in these logs
+    for name in ("faulty", "short"):
         assert sorted(expected_transitions(sim[name])) == [("CLEAR", "residual"), ("CLEAR", "unidentifiable"),
-                                                           ("RAISE", "residual"), ("RAISE", "unidentifiable")]
+                                                           ("RAISE", "load"), ("RAISE", "residual"),
+                                                           ("RAISE", "unidentifiable")]
 
 
 def test_every_play_is_judged_as_replay_judges_its_capture(run):
