@@ -172,6 +172,11 @@ class Daemon:
         before = msg.timestamp + self._offset_before
         if abs(before - now) < abs(t - now):
             t = before
+        if not log_clock.holding and t - log_clock.now > log_clock.leap and abs(t - now) <= log_clock.leap:
+            # a frame on our own clock's time after a long silence: the quiet counted by the waits
+            # (each at most POLL, above) fell behind it on a slow machine, but the frame itself says
+            # that time has come; it is no leap, which the log clock would hold until more frames came
+            log_clock.advance(t)
         t = log_clock.stamp(t, msg)
         if t == t:
             self._frame(t, msg, now)
