@@ -260,3 +260,34 @@ def test_a_thread_preempted_while_it_reads_the_wall_clock_sees_no_step_of_it():
     times = [s.time for s in pipeline.drives[0].samples]
     assert reads[0] > 120 and len(times) == 200
     assert max(abs(t - (1000.5 + k * 1e-3)) for k, t in enumerate(times)) < 1e-9
+
+
+def test_a_frame_after_a_long_silence_on_a_slow_machine_is_taken_at_once_not_held_as_a_leap():
+    # every wait of the silence overran its timeout twice over (a slow machine): the quiet counted,
+    # at most POLL a wait, covers half of the 30 s, so the log clock lags our own by 15 s, beyond
+    # its 1 s leap; the step after it, stamped on our clock, is judged at once, not held
+    first = steps(1000.0, 50, 100.0, 100.0)
+    daemon, lines, buses, clock = make_daemon([first + [None] * 750])
+
+    class SlowWaits(ScriptedBus):
+        def recv(self, timeout=None):
+            if self.script and self.script[0] is None:
+                self.script.pop(0)
+                self.clock.t += 2 * timeout
+                return None
+            return super().recv(timeout)
+
+    after = []
+    opened = daemon.open_bus
+
+    def open_slow(ids):
+        real = opened(ids)
+        slow = SlowWaits(real.script + after, real.clock, real.daemon_ref)
+        buses[-1] = slow
+        return slow
+
+    daemon.open_bus = open_slow
+    after.extend(steps(1000.05 + 30.0, 1, 100.0, 100.0))
+    daemon.run()
+    assert daemon.engine.pipeline.counts.received == 3 * 51
+    assert daemon.log_clock.outliers == 0
