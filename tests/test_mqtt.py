@@ -292,9 +292,16 @@ def test_broker_restart_mid_run_loses_and_duplicates_no_fault_event(tmp_path, de
     daemon = start_daemon(broker.url, duration=200)
     journal = JournalReader(daemon)
     try:
-        # a jam's faults raised, and all said so far heard live (a jam raises three at once: one still on its
-        # way as the broker stops would be heard later, historical, and nothing here could tell it from lost)
-        wait_until(lambda: 2 <= len(journal.faults()) == len(published_faults(recorder)), 90)
+        # a jam's faults raised, all said so far heard live, and nothing more said for half a second (a jam
+        # raises three within 0.1 s: one said as the broker stops is heard later, historical, as it should)
+        def raised_and_heard() -> bool:
+            said = len(journal.faults())
+            if not 2 <= said == len(published_faults(recorder)):
+                return False
+            time.sleep(0.5)
+            return len(journal.faults()) == said == len(published_faults(recorder))
+
+        wait_until(raised_and_heard, 90)
         broker.stop()
         during = len(journal.faults())
         wait_until(lambda: len(journal.faults()) >= during + 2, 90)  # the next jam while the broker is away
