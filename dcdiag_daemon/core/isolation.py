@@ -53,6 +53,7 @@ from .estimator import StateEstimator
 from .parameters import (CHANGE_SIGMAS, KE_INDEX, KFR_J_INDEX, KM_J_INDEX, OFFSET_INDEX, R_INDEX, SETTLED_SIGMAS,
                          ElectricalEstimate, MechanicalEstimate)
 from .profile import DriveProfile
+from .sample import finite
 
 ALLOWED_LOAD_SHARE: Final = 0.5
 """The load a drive may carry, as a share of its stall torque kM*I_max: the rest of the current is the reserve it
@@ -84,17 +85,20 @@ INERTIA_CHANGE: Final = 3
 CURRENT_GAIN: Final = 4
 READING_OFFSET: Final = 5
 SPEED_GAIN: Final = 6
-SIGNATURES: Final = (
-    (1.0, 0.0, 0.0, 0.0, 0.0),  # R * (1 + s)
-    (0.0, 1.0, 0.0, 1.0, 0.0),  # kE = kM * (1 + s): kE and kM/J alike
-    (0.0, 0.0, 0.0, 0.0, 1.0),  # kfr * (1 + s)
-    (0.0, 0.0, 0.0, -1.0, -1.0),  # J * (1 + s): kM/J and kfr/J by 1/(1 + s)
-    (-1.0, 0.0, 0.0, -1.0, 0.0),  # current reading * (1 + s): R, L and kM/J by 1/(1 + s)
-    (0.0, 0.0, -1.0, 0.0, 0.0),  # current reading + s (A): U0 = -R*s; a speed offset o: U0 = -kE*o
-    (0.0, -1.0, 0.0, 1.0, 0.0),  # speed reading * (1 + s): kE by 1/(1 + s), kM/J by (1 + s)
-)
+# Lists, not tuples (never changed): compiled, a tuple of constants is built anew, its floats boxed, at each use
+SIGNATURES: Final = [
+    [1.0, 0.0, 0.0, 0.0, 0.0],  # R * (1 + s)
+    [0.0, 1.0, 0.0, 1.0, 0.0],  # kE = kM * (1 + s): kE and kM/J alike
+    [0.0, 0.0, 0.0, 0.0, 1.0],  # kfr * (1 + s)
+    [0.0, 0.0, 0.0, -1.0, -1.0],  # J * (1 + s): kM/J and kfr/J by 1/(1 + s)
+    [-1.0, 0.0, 0.0, -1.0, 0.0],  # current reading * (1 + s): R, L and kM/J by 1/(1 + s)
+    [0.0, 0.0, -1.0, 0.0, 0.0],  # current reading + s (A): U0 = -R*s; a speed offset o: U0 = -kE*o
+    [0.0, -1.0, 0.0, 1.0, 0.0],  # speed reading * (1 + s): kE by 1/(1 + s), kM/J by (1 + s)
+]
 HYPOTHESIS_NAMES: Final = ("R", "kE = kM", "kfr", "J", "current gain", "offset", "speed gain")
 NO_HYPOTHESIS: Final = -1
+_ELECTRICAL_CHANGES: Final = [R_INDEX, KE_INDEX, OFFSET_INDEX]  # the electrical estimate's indices of x[0:3]
+_MECHANICAL_CHANGES: Final = [KM_J_INDEX, KFR_J_INDEX]  # the mechanical estimate's of x[3:5]
 LOAD_HYPOTHESIS: Final = 7  # the overload: a load beyond the allowed
 SENSOR_HYPOTHESIS: Final = 8  # the measuring-system symptom, told by the innovations
 
@@ -122,9 +126,10 @@ def _factor(matrix: list[list[float]]) -> tuple[list[list[float]], list[int]] | 
         order[col], order[pivot] = order[pivot], order[col]
         for r in range(col + 1, n):
             f = a[r][col] / a[col][col]
+            row, pivot_row = a[r], a[col]
             for c in range(col + 1, n):
-                a[r][c] -= f * a[col][c]
-            a[r][col] = f
+                row[c] = row[c] - f * pivot_row[c]
+            row[col] = f
     return a, order
 
 
@@ -136,7 +141,7 @@ def _solve(factored: tuple[list[list[float]], list[int]], vector: Sequence[float
     y = [vector[i] for i in order]
     for col in range(n):
         for r in range(col + 1, n):
-            y[r] -= a[r][col] * y[col]
+            y[r] = y[r] - a[r][col] * y[col]
     out = [0.0] * n
     for r in range(n - 1, -1, -1):
         total = 0.0
@@ -180,7 +185,7 @@ class Isolation:
     def update(self, time: float, sensor_symptom: bool) -> None:
         """This step's estimates (already updated) and whether the measuring-system check is raised."""
         e = self.estimator
-        if e is not None and e.valid and math.isfinite(e.nu_current):
+        if e is not None and e.valid and finite(e.nu_current):
             f = self._forget
             self.current_innovation = f * self.current_innovation + (1.0 - f) * e.nu_current * e.nu_current
         if not sensor_symptom:
@@ -202,45 +207,55 @@ class Isolation:
         self.mechanical.hold = hold
 
     def _fit(self) -> None:
+        # Once per learnt window (setup.py compiles it): loops over ints and the module's lists, no
+        # generator; the sums keep the order of sum(): the results are those of sum() and all() to the last bit.
         el, me = self.electrical, self.mechanical
         x = self.changes
-        el_idx = (R_INDEX, KE_INDEX, OFFSET_INDEX)
-        me_idx = (KM_J_INDEX, KFR_J_INDEX)
-        for k, i in enumerate(el_idx):
-            x[k] = el.change(i)
-        for k, i in enumerate(me_idx):
-            x[3 + k] = me.change(i)
         cov = [[0.0] * N_CHANGES for _ in range(N_CHANGES)]
-        for a, i in enumerate(el_idx):
-            for b, j in enumerate(el_idx):
-                cov[a][b] = el.change_covariance(i, j)
-        for a, i in enumerate(me_idx):
-            for b, j in enumerate(me_idx):
-                cov[3 + a][3 + b] = me.change_covariance(i, j)
+        x[X_R], x[X_KE], x[X_OFFSET] = el.change(R_INDEX), el.change(KE_INDEX), el.change(OFFSET_INDEX)
+        x[X_KM_J], x[X_KFR_J] = me.change(KM_J_INDEX), me.change(KFR_J_INDEX)
+        el_idx, me_idx = _ELECTRICAL_CHANGES, _MECHANICAL_CHANGES
+        for a in range(3):
+            for b in range(3):
+                cov[a][b] = el.change_covariance(el_idx[a], el_idx[b])
+        for a in range(2):
+            for b in range(2):
+                cov[3 + a][3 + b] = me.change_covariance(me_idx[a], me_idx[b])
         # a change is measured from the drive's own level: an equation whose fit has none yet says nothing
         # (its components unknown: the signatures are fitted to the other's), neither has one: nothing is judged
         self.load, self.load_sd = me.load_torque(el.fast.theta[KE_INDEX])
-        for settled, components in ((el.settled, range(3)), (me.settled, range(3, N_CHANGES))):
-            if not settled:
-                for k in components:
-                    x[k] = 0.0
-                    for j in range(N_CHANGES):
-                        cov[k][j] = cov[j][k] = 0.0
-                    cov[k][k] = UNKNOWN_VARIANCE
-        if not ((el.settled or me.settled) and all(math.isfinite(v) for v in x)):
-            self.statistics = [math.nan] * len(SIGNATURES)
+        el_settled, me_settled = el.settled, me.settled
+        for k in range(N_CHANGES):
+            if not (el_settled if k < 3 else me_settled):
+                x[k] = 0.0
+                for j in range(N_CHANGES):
+                    cov[k][j] = 0.0
+                    cov[j][k] = 0.0
+                cov[k][k] = UNKNOWN_VARIANCE
+        known = el_settled or me_settled
+        for k in range(N_CHANGES):
+            if not finite(x[k]):
+                known = False
+        hypotheses = len(SIGNATURES)
+        if not known:
+            self.statistics = [math.nan] * hypotheses
             return
         factored = _factor(cov)  # once: eight right-hand sides
         if factored is None:  # singular
-            for h in range(len(SIGNATURES)):
+            for h in range(hypotheses):
                 self.sizes[h] = self.statistics[h] = math.nan
             return
         wx = _solve(factored, x)
-        for h, d in enumerate(SIGNATURES):
+        for h in range(hypotheses):
+            d = SIGNATURES[h]
             wd = _solve(factored, d)
-            dwd = sum(d[i] * wd[i] for i in range(N_CHANGES))
-            dwx = sum(d[i] * wx[i] for i in range(N_CHANGES))
-            if dwd > 0.0 and math.isfinite(dwx):
+            dwd = 0.0
+            dwx = 0.0
+            for i in range(N_CHANGES):
+                dwd += d[i] * wd[i]
+            for i in range(N_CHANGES):
+                dwx += d[i] * wx[i]
+            if dwd > 0.0 and finite(dwx):
                 self.sizes[h] = dwx / dwd
                 self.statistics[h] = dwx * dwx / dwd
             else:

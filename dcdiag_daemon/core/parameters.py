@@ -48,7 +48,7 @@ from typing import Final
 
 from .profile import DriveProfile
 from .regression import DEFAULT_WINDOW, ChannelNoise, RecursiveLeastSquares, Window
-from .sample import Sample
+from .sample import Sample, finite
 
 FAST_MEMORY: Final = 1.0  # s of learnt windows: 100 electrical windows of 10 ms, lambda = 0.99
 SLOW_MEMORY: Final = 10.0  # s: the drive's recent level
@@ -75,7 +75,7 @@ LOAD_INDEX: Final = 2  # M/J
 def _inflation(fit: RecursiveLeastSquares) -> float:
     """The factor the covariance takes where the rows scatter more than the noise explains (never below 1)."""
     v = fit.residual_variance
-    return max(1.0, v) if math.isfinite(v) else 1.0
+    return max(1.0, v) if finite(v) else 1.0
 
 
 class ParameterEstimate:

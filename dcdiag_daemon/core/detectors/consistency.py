@@ -46,6 +46,18 @@ abrupt faults near the origin, the long ones for a gain, an offset or a stuck
 reading at |phi| of thousands of rad.  A step fails when z exceeds SIGMAS
 in any window.
 
+The long windows move a block at a time.  Their thirds are whole blocks of
+STEP_BLOCK steps (the short window's third), so they are summed from the
+blocks' totals: per step one addition to the open block, per block one
+push of each long window and one judgement, held over the next block's
+steps.  Their word is then up to STEP_BLOCK - 1 steps old: 3 % of the 1 s
+window, 0.3 % of the 10 s one, far below what these windows need to see a
+gain or an offset grow out of the noise (the advance of several thirds of
+them), and a fault they alone see is raised at most 33 ms later; the abrupt
+faults, whose 20 ms is the short window's, are judged every step.  A held
+word is one test, not 33: the false-alarm bound below holds as it is.  The
+state is 100 steps and 300 blocks of five sums, not 10,000 steps.
+
 False alarms.  For a serviceable measuring system D - (its gain mismatch) A
 is a sum of independent normal errors of standard deviation at most sigma,
 so each window exceeds SIGMAS = 6 with probability below 2e-9 (two-sided
@@ -75,8 +87,9 @@ the advance shows nothing, and one that holds the steps before a fault began
 as well as those after it dilutes the fault with them (the long window,
 passing 3 s into a fault of 10 s, says nothing of the last 3 s).  Where a
 window does show, after the last failure, that the mismatch is gone, the
-longer windows forget the steps up to that failure: they would otherwise
-judge the fault that ended again, and raise it after its clear.
+longer windows forget the steps up to that failure (a long window keeps
+only the blocks that begin after it): they would otherwise judge the fault
+that ended again, and raise it after its clear.
 """
 
 from __future__ import annotations
@@ -90,8 +103,10 @@ from ..profile import DriveProfile
 from ..sample import Sample, finite
 from . import Detector
 
-BLOCKS: Final = (33, 333, 3333)  # readings in a third of each window
-SLOTS: Final = 3 * BLOCKS[-1] + 1  # readings the rings hold: the longest window and the one being written
+STEP_BLOCK: Final = 33  # steps in a block: a third of the short window, and what the long windows are summed from
+BLOCKS: Final = (STEP_BLOCK, 10 * STEP_BLOCK, 100 * STEP_BLOCK)  # readings in a third of each window
+STEP_SLOTS: Final = 3 * STEP_BLOCK + 1  # steps the step rings hold: the short window and the one being written
+BLOCK_SLOTS: Final = 3 * BLOCKS[-1] // STEP_BLOCK + 1  # blocks the block rings hold: the longest window and one
 SIGMAS: Final = 6.0  # a normal error exceeds 6 sigma with probability 2e-9
 RULE_STEPS: Final = 100  # steps per change of acceleration the trapezoid rule's error is counted for
 BANDS: Final = 4  # speed bands per direction in a judgement's condition, each a quarter of the nominal speed
@@ -102,33 +117,48 @@ STANDSTILL: Final = Judgement(None, math.nan, "standstill")
 
 
 class _Rings:
-    """Per step since the detector's reset, in slot n % SLOTS: its angle less the integrated speed
-    (phi - Phi), Phi, phi^2, omega^2, and the trapezoid rule's allowance for a jump of the speed (rad)."""
+    """Per entry (a step, or a block's total of STEP_BLOCK steps), in slot m % size: the angle less the
+    integrated speed (phi - Phi), Phi, phi^2, omega^2, and the trapezoid rule's allowance for a jump of
+    the speed (rad)."""
 
-    def __init__(self) -> None:
-        self.residuals: list[float] = [0.0] * SLOTS
-        self.integrals: list[float] = [0.0] * SLOTS
-        self.angle_squares: list[float] = [0.0] * SLOTS
-        self.speed_squares: list[float] = [0.0] * SLOTS
-        self.jumps: list[float] = [0.0] * SLOTS
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.residuals: list[float] = [0.0] * size
+        self.integrals: list[float] = [0.0] * size
+        self.angle_squares: list[float] = [0.0] * size
+        self.speed_squares: list[float] = [0.0] * size
+        self.jumps: list[float] = [0.0] * size
 
 
 class _Window:
-    """The running sums of one window of three blocks over the detector's rings.
+    """The running sums of one window of three thirds of ``block`` entries each over ``rings``.
 
-    Once full, the window holds the readings of steps n - 3B + 1 .. n; its
-    first third n - 3B + 1 .. n - 2B, its last third n - B + 1 .. n.  It
-    holds no step before its ``origin`` (a reset's, or a restart's).
+    An entry is a step (the short window) or a block of ``entry`` steps (the
+    long ones: their rings hold the blocks' totals).  Once full, the window
+    holds entries m - 3B + 1 .. m; its first third m - 3B + 1 .. m - 2B, its
+    last third m - B + 1 .. m.  It holds no entry before its ``origin`` (a
+    reset's, or a restart's).  ``judge`` leaves the window's word in ``z``
+    (-1 where it does not judge: not full, or at rest), ``shows`` and
+    ``end`` (its newest step).
     """
 
-    def __init__(self, block: int, var_angle: float, var_speed: float, var_rule: float, resting: float):
+    def __init__(self, block: int, entry: int, rings: _Rings, var_angle: float, var_speed: float,
+                 var_rule: float, resting: float):
         self.block = block
-        self.span = 3 * block
-        self._var_angle = var_angle / (block * block)
+        self.entries = 3 * block
+        self.entry = entry
+        steps = block * entry  # steps in a third
+        self.steps = steps
+        self.span = 3 * steps  # steps in the window
+        self.rings = rings
+        self._var_angle = var_angle / (steps * steps)
         self._var_speed = var_speed
         self._var_rule = var_rule * max(1.0, self.span / RULE_STEPS) ** 2
         self._resting = self.span * resting
         self.origin = 0
+        self.z = -1.0
+        self.shows = False
+        self.end = -1
         self.reset()
 
     def reset(self) -> None:
@@ -137,61 +167,88 @@ class _Window:
         self.last_residual = self.last_integral = self.last_square = 0.0
         self.speed_squares = self.jumps = 0.0
         self._since_resum = 0
+        self.z = -1.0
+        self.shows = False
+        self.end = -1
 
-    def full(self, n: int) -> bool:
-        """Whether the window holds 3B steps at step n."""
-        return n - self.origin >= self.span - 1
+    def full(self, m: int) -> bool:
+        """Whether the window holds 3B entries at entry m."""
+        return m - self.origin >= self.entries - 1
 
-    def push(self, n: int, rings: _Rings) -> None:
-        """Step n (counted from the detector's reset) entered the rings."""
+    def push(self, m: int) -> None:
+        """Entry m (counted from the detector's reset) entered the rings."""
         b = self.block
-        held = n - self.origin  # steps held before this one
+        held = m - self.origin  # entries held before this one
+        if held < 0:  # an entry that began before a restart's origin step
+            return
+        rings = self.rings
+        size = rings.size
         residuals, integrals, angle_squares = rings.residuals, rings.integrals, rings.angle_squares
-        s = n % SLOTS
+        s = m % size
         self.last_residual += residuals[s]
         self.last_integral += integrals[s]
         self.last_square += angle_squares[s]
         self.speed_squares += rings.speed_squares[s]
         self.jumps += rings.jumps[s]
         if held >= b:  # the last third's oldest moves to the middle
-            s = (n - b) % SLOTS
+            s = (m - b) % size
             self.last_residual -= residuals[s]
             self.last_integral -= integrals[s]
             self.last_square -= angle_squares[s]
         if held >= 2 * b:  # the middle's oldest moves to the first third
-            s = (n - 2 * b) % SLOTS
+            s = (m - 2 * b) % size
             self.first_residual += residuals[s]
             self.first_integral += integrals[s]
             self.first_square += angle_squares[s]
-        if held >= self.span:  # the first third's oldest leaves the window
-            s = (n - self.span) % SLOTS
+        if held >= self.entries:  # the first third's oldest leaves the window
+            s = (m - self.entries) % size
             self.first_residual -= residuals[s]
             self.first_integral -= integrals[s]
             self.first_square -= angle_squares[s]
             self.speed_squares -= rings.speed_squares[s]
             self.jumps -= rings.jumps[s]
         self._since_resum += 1
-        if self._since_resum >= self.span:  # running sums drift: add them up afresh now and then
-            self._resum(n, rings)
+        if self._since_resum >= self.entries:  # running sums drift: add them up afresh now and then
+            self._resum(m)
 
-    def restart(self, origin: int, n: int, rings: _Rings) -> None:
-        """Hold only the steps from ``origin`` to n (the newest)."""
-        self.origin = origin
-        self._resum(n, rings)
+    def judge(self, m: int, tolerance: float) -> None:
+        """Judge the window at entry m: z, and whether a mismatch of twice the gain band would show."""
+        self.end = (m + 1) * self.entry - 1
+        if not (self.full(m) and self.moving()):
+            self.z = -1.0
+            self.shows = False
+            return
+        band = tolerance * abs(self.advance())
+        sigma = self.sigma()
+        self.z = max(abs(self.mismatch()) - band - self.jumps, 0.0) / sigma
+        self.shows = band >= SIGMAS * sigma
 
-    def _resum(self, n: int, rings: _Rings) -> None:
-        b, o = self.block, self.origin
-        last = [k % SLOTS for k in range(max(n - b + 1, o), n + 1)]
-        first = [k % SLOTS for k in range(max(n - self.span + 1, o), max(n - 2 * b + 1, o))]
-        window = [k % SLOTS for k in range(max(n - self.span + 1, o), n + 1)]
-        self.last_residual = fsum([rings.residuals[s] for s in last])
-        self.last_integral = fsum([rings.integrals[s] for s in last])
-        self.last_square = fsum([rings.angle_squares[s] for s in last])
-        self.first_residual = fsum([rings.residuals[s] for s in first])
-        self.first_integral = fsum([rings.integrals[s] for s in first])
-        self.first_square = fsum([rings.angle_squares[s] for s in first])
-        self.speed_squares = fsum([rings.speed_squares[s] for s in window])
-        self.jumps = fsum([rings.jumps[s] for s in window])
+    def restart(self, origin: int, n: int) -> None:
+        """Hold only the steps from step ``origin`` on, at step n: the entries that begin at or after it."""
+        entry = self.entry
+        self.origin = (origin + entry - 1) // entry
+        self._resum((n + 1) // entry - 1)
+        self.z = -1.0
+        self.shows = False
+
+    def origin_step(self) -> int:
+        """The first step the window may hold."""
+        return self.origin * self.entry
+
+    def _resum(self, m: int) -> None:
+        b, o, rings = self.block, self.origin, self.rings
+        size = rings.size
+        last = range(max(m - b + 1, o), m + 1)
+        first = range(max(m - self.entries + 1, o), max(m - 2 * b + 1, o))
+        window = range(max(m - self.entries + 1, o), m + 1)
+        self.last_residual = fsum([rings.residuals[k % size] for k in last])
+        self.last_integral = fsum([rings.integrals[k % size] for k in last])
+        self.last_square = fsum([rings.angle_squares[k % size] for k in last])
+        self.first_residual = fsum([rings.residuals[k % size] for k in first])
+        self.first_integral = fsum([rings.integrals[k % size] for k in first])
+        self.first_square = fsum([rings.angle_squares[k % size] for k in first])
+        self.speed_squares = fsum([rings.speed_squares[k % size] for k in window])
+        self.jumps = fsum([rings.jumps[k % size] for k in window])
         self._since_resum = 0
 
     def moving(self) -> bool:
@@ -200,15 +257,15 @@ class _Window:
 
     def advance(self) -> float:
         """A: how far the integrated speed moved from the first third's mean to the last third's (rad)."""
-        return (self.last_integral - self.first_integral) / self.block
+        return (self.last_integral - self.first_integral) / self.steps
 
     def angle_advance(self) -> float:
         """How far the angle reading moved from the first third's mean to the last third's (rad)."""
-        return (self.last_residual + self.last_integral - self.first_residual - self.first_integral) / self.block
+        return (self.last_residual + self.last_integral - self.first_residual - self.first_integral) / self.steps
 
     def mismatch(self) -> float:
         """D: how far the angle less the integrated speed moved between the thirds' means (rad)."""
-        return (self.last_residual - self.first_residual) / self.block
+        return (self.last_residual - self.first_residual) / self.steps
 
     def sigma(self) -> float:
         """The standard deviation the noise of eq. 8 (and the trapezoid rule) gives D, at most."""
@@ -217,11 +274,15 @@ class _Window:
 
 
 class ConsistencyDetector(Detector):
-    """The readings of the last 3 * BLOCKS[-1] steps live in rings of SLOTS slots, overwritten in place.
+    """The short window's steps live in step rings of STEP_SLOTS slots, the long windows' blocks in block
+    rings of BLOCK_SLOTS, overwritten in place.
 
-    Step n since the last reset is in slot n % SLOTS: its angle less the
-    integrated speed (phi - Phi), Phi, phi^2 and omega^2; each window keeps
-    running sums over its thirds.
+    Step n since the last reset is in step slot n % STEP_SLOTS: its angle less
+    the integrated speed (phi - Phi), Phi, phi^2 and omega^2; block j (steps
+    STEP_BLOCK j .. STEP_BLOCK (j + 1) - 1) their totals, in block slot
+    j % BLOCK_SLOTS once complete.  Each window keeps running sums over its
+    thirds.  The short window is judged every step; the long ones as each
+    block completes, their word held over the next block's steps.
     """
 
     kind = FaultKind.MEASURING_SYSTEM
@@ -231,7 +292,11 @@ class ConsistencyDetector(Detector):
         h = profile.accuracy
         self._tolerance = h.position + h.speed
         a_max = profile.motor.kM * profile.limits.current / profile.motor.J
-        self._windows = [_Window(b, (h.position / 3.0) ** 2, (profile.step * h.speed / 3.0) ** 2,
+        self._steps = _Rings(STEP_SLOTS)
+        self._blocks = _Rings(BLOCK_SLOTS)
+        self._windows = [_Window(b // STEP_BLOCK if b > STEP_BLOCK else b, STEP_BLOCK if b > STEP_BLOCK else 1,
+                                 self._blocks if b > STEP_BLOCK else self._steps,
+                                 (h.position / 3.0) ** 2, (profile.step * h.speed / 3.0) ** 2,
                                  (a_max * profile.step**2 / 2.0) ** 2, profile.omega_min**2) for b in BLOCKS]
         self._short = self._windows[0]
         # a wrap or re-home: a step that turns further than the drive can over a short window,
@@ -242,7 +307,6 @@ class ConsistencyDetector(Detector):
         # a step of the speed reading beyond what the drive can do (a_max T) and the two readings' noise
         self._max_change = a_max * profile.step
         self._speed_noise = SIGMAS * h.speed / 3.0
-        self._rings = _Rings()
         self.reset()
 
     def reset(self) -> None:
@@ -251,6 +315,10 @@ class ConsistencyDetector(Detector):
         self._integral = 0.0
         self._same_speed = self._same_angle = 0  # steps in a row whose reading equals the one before
         self._last_failure = -1  # the step of the last failure since the reset
+        self._in_block = 0  # steps of the open block so far
+        # the open block's totals so far
+        self._block_residual = self._block_integral = self._block_angle_square = 0.0
+        self._block_speed_square = self._block_jump = 0.0
         for window in self._windows:
             window.reset()
 
@@ -272,42 +340,64 @@ class ConsistencyDetector(Detector):
             self._same_angle = self._same_angle + 1 if phi == self._last_angle else 0
         n = self._count
         self._count = n + 1
-        s = n % SLOTS
-        rings = self._rings
-        rings.residuals[s] = phi - self._integral
-        rings.integrals[s] = self._integral
-        rings.angle_squares[s] = phi * phi
-        rings.speed_squares[s] = w * w
-        rings.jumps[s] = 0.0
+        integral = self._integral
+        residual, angle_square, speed_square, jump = phi - integral, phi * phi, w * w, 0.0
         if n:
-            jump = abs(w - self._last_speed) - self._max_change - self._speed_noise * (abs(w) + abs(self._last_speed))
-            if jump > 0.0:  # the trapezoid rule errs by up to T/2 of a jump within the step
-                rings.jumps[s] = 0.5 * self.step * jump
+            excess = abs(w - self._last_speed) - self._max_change - self._speed_noise * (abs(w) + abs(self._last_speed))
+            if excess > 0.0:  # the trapezoid rule errs by up to T/2 of a jump within the step
+                jump = 0.5 * self.step * excess
         self._last_speed, self._last_angle = w, phi
+        steps = self._steps
+        s = n % STEP_SLOTS
+        steps.residuals[s] = residual
+        steps.integrals[s] = integral
+        steps.angle_squares[s] = angle_square
+        steps.speed_squares[s] = speed_square
+        steps.jumps[s] = jump
+        tolerance = self._tolerance
+        short = self._short
+        short.push(n)
+        short.judge(n, tolerance)
+        self._block_residual += residual
+        self._block_integral += integral
+        self._block_angle_square += angle_square
+        self._block_speed_square += speed_square
+        self._block_jump += jump
+        self._in_block += 1
+        windows = self._windows
+        if self._in_block == STEP_BLOCK:  # a block completes: the long windows move on by it
+            j = n // STEP_BLOCK
+            blocks = self._blocks
+            s = j % BLOCK_SLOTS
+            blocks.residuals[s] = self._block_residual
+            blocks.integrals[s] = self._block_integral
+            blocks.angle_squares[s] = self._block_angle_square
+            blocks.speed_squares[s] = self._block_speed_square
+            blocks.jumps[s] = self._block_jump
+            self._block_residual = self._block_integral = self._block_angle_square = 0.0
+            self._block_speed_square = self._block_jump = 0.0
+            self._in_block = 0
+            for window in windows[1:]:
+                window.push(j)
+                window.judge(j, tolerance)
         worst = -1.0
         evidence = -1  # the shortest window that shows, after the last failure, that none is there
-        tolerance = self._tolerance
-        windows = self._windows
         for i, window in enumerate(windows):
-            window.push(n, rings)
-            if window.full(n) and window.moving():
-                band = tolerance * abs(window.advance())
-                sigma = window.sigma()
-                worst = max(worst, max(abs(window.mismatch()) - band - window.jumps, 0.0) / sigma)
-                if evidence < 0 and band >= SIGMAS * sigma and n - window.span >= self._last_failure:
-                    evidence = i
-        if n < self._short.span - 1:
+            worst = max(worst, window.z)
+            if evidence < 0 and window.shows and window.end - window.span >= self._last_failure:
+                evidence = i
+        if n < short.span - 1:
             return FILLING
         if worst < 0.0:
             return STANDSTILL
         if worst > SIGMAS:
             self._last_failure = n
             return Judgement(False, worst, "", self._condition())
-        if evidence < 0 or max(self._same_speed, self._same_angle) >= self._short.span - 1:
+        if evidence < 0 or max(self._same_speed, self._same_angle) >= short.span - 1:
             return Judgement(True, worst, "", 0)
         for window in windows[evidence + 1:]:
-            if window.origin <= self._last_failure:
-                window.restart(self._last_failure + 1, n, rings)
+            if window.origin_step() <= self._last_failure:
+                window.restart(self._last_failure + 1, n)
         return Judgement(True, worst, "", self._condition())
 
     def _condition(self) -> int:

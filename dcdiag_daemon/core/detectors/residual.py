@@ -80,12 +80,13 @@ class ResidualDetector(Detector):
         condition = self._conditions.index(planned if math.isnan(before) else before, planned)
         if self._count == WINDOW:
             self._sum -= ring[slot]
-            sums[conditions[slot]] -= ring[slot]
+            old = conditions[slot]
+            sums[old] = sums[old] - ring[slot]
         else:
             self._count += 1
         ring[slot], conditions[slot] = step, condition
         self._sum += step
-        sums[condition] += step
+        sums[condition] = sums[condition] + step
         self._next = slot + 1 if slot + 1 < WINDOW else 0
         self._since_resum += 1
         if self._since_resum >= WINDOW:  # running sums drift: add them up afresh now and then
