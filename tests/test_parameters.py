@@ -11,7 +11,8 @@ from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.core.diagnosis import DriveDiagnosis
 from dcdiag_daemon.core.faults import parse_fault
 from dcdiag_daemon.core.isolation import CURRENT_GAIN, SIGNATURES, SPEED_GAIN, _factor, _solve
-from dcdiag_daemon.core.parameters import KE_INDEX, KM_J_INDEX, R_INDEX, ElectricalEstimate, MechanicalEstimate
+from dcdiag_daemon.core.parameters import (KE_INDEX, KM_J_INDEX, OFFSET_INDEX, R_INDEX, ElectricalEstimate,
+                                           MechanicalEstimate)
 from dcdiag_daemon.core.sample import Sample
 from dcdiag_daemon.core.simulator import DriveSimulator
 from dcdiag_daemon.profiles import load_profile
@@ -141,10 +142,27 @@ def test_a_serviceable_servo_on_cruise_raises_no_mechanical_cause():
     assert [e for e in servo_cruise_causes() if e.kind in mechanical] == []
 
 
-@pytest.mark.xfail(strict=True, reason="the servo's electrical level is taken before kE was told from U0 (one speed): "
-                   "a speed gain of -12 % is raised after the first stop (issue 12 targets, open)")
 def test_a_serviceable_servo_on_cruise_raises_no_cause_at_all():
+    # it raised a speed gain of -12 % after its first stop: its electrical level had kE near 0 (next test)
     assert servo_cruise_causes() == []
+
+
+def test_the_servo_tells_kE_from_U0_on_its_first_short_ramp():
+    # The servo's first ramp (0.1-0.13 s) is 3 electrical rows, held with the rows at rest before it until their
+    # information passes the excitation test.  Dropped, they left kE to the cruise after, at one speed: kE went
+    # to 0 within 0.4 s and U0 took the back-EMF, about 20 V.  Kept and joined, kE and R are those of the true
+    # motor and U0 is 0, as the cruise's rows say nothing against them.
+    from bench.identify import motors
+
+    [servo] = [replace(p, frames=None, trajectory="cruise") for p in motors() if p.name == "servo-100W"]
+    true = replace(servo.motor, R=2.658, kE=0.06578, kM=0.06578, J=3.469e-5, kfr=2.138e-6)
+    sim = DriveSimulator(servo, run_trajectory(servo, 1.5), runs=1, seed=13, true_motor=true)
+    electrical = ElectricalEstimate(servo)
+    for s in samples(sim.run(1500)):
+        electrical.update(s)
+    assert electrical.slow.theta[KE_INDEX] == pytest.approx(true.kE, rel=0.01)
+    assert electrical.slow.theta[R_INDEX] == pytest.approx(true.R, rel=0.02)
+    assert abs(electrical.slow.theta[OFFSET_INDEX]) < 0.01 * true.kE * servo.nominal_speed
 
 
 def test_a_cruise_without_excitation_holds_the_estimates():

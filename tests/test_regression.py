@@ -129,23 +129,44 @@ def test_a_current_that_steps_within_a_window_counts_the_trapezoids_own_error():
 
 def test_an_rls_step_by_hand():
     rls = RecursiveLeastSquares([0.0, 0.0], [1.0, 1.0])
-    # one row spans one direction only: the information matrix has rank 1, the estimate is held
+    # one row spans one direction only: the information matrix has rank 1, the estimate is held, the row kept aside
     assert not rls.update([1.0, 0.0], 2.0)
     assert rls.theta == [0.0, 0.0] and not rls.excited
-    # the second row makes it rank 2; the update uses this row from P0 = I:
-    # P phi = [1, 2], phi' P phi = 5, K = [1, 2] / 6, e = 5: theta = [5/6, 10/6]; P = I - K (P phi)'
+    assert rls.held_information == [[1.0, 0.0], [0.0, 0.0]] and rls.held_vector == [2.0, 0.0]
+    # the second row makes it rank 2: the held row joins first, P = (I + diag(1, 0))^-1 = diag(1/2, 1),
+    # theta = P [2, 0] = [1, 0]; then this row: P phi = [1/2, 2], phi' P phi = 9/2, K = [1, 4] / 11,
+    # e = 5 - 1 = 4: theta = [15/11, 16/11], P = P - K (P phi)' = [[5, -2], [-2, 3]] / 11.  That is the
+    # batch solution of both rows and the prior: (I + sum phi phi')^-1 sum phi y = [[3, 2], [2, 5]]^-1 [7, 10]
     assert rls.update([1.0, 2.0], 5.0)
-    assert rls.theta == pytest.approx([5 / 6, 10 / 6])
-    assert np.array(rls.covariance) == pytest.approx(np.array([[5 / 6, -1 / 3], [-1 / 3, 1 / 3]]))
+    assert rls.theta == pytest.approx([15 / 11, 16 / 11])
+    assert np.array(rls.covariance) == pytest.approx(np.array([[5 / 11, -2 / 11], [-2 / 11, 3 / 11]]))
+    assert rls.held_information == [[0.0, 0.0], [0.0, 0.0]] and rls.held_vector == [0.0, 0.0]
 
 
 def test_an_rls_step_with_forgetting_by_hand():
     rls = RecursiveLeastSquares([0.0, 0.0], [1.0, 1.0], forgetting=0.5)
-    rls.update([1.0, 0.0], 2.0)
-    # denominator lambda + phi' P phi = 5.5: K = [2/11, 4/11], theta = 5 K; P = (I - K (P phi)') / lambda
+    assert not rls.update([1.0, 0.0], 2.0)
+    # the held row joins as above (theta = [1, 0], P = diag(1/2, 1)); this row: P phi = [1/2, 2],
+    # denominator lambda + phi' P phi = 5: K = [1/10, 4/10], e = 4: theta = [1.4, 1.6];
+    # P = (P - K (P phi)') / lambda = [[0.45, -0.2], [-0.2, 0.2]] / 0.5
     assert rls.update([1.0, 2.0], 5.0)
-    assert rls.theta == pytest.approx([10 / 11, 20 / 11])
-    assert np.array(rls.covariance) == pytest.approx(np.array([[18 / 11, -8 / 11], [-8 / 11, 6 / 11]]))
+    assert rls.theta == pytest.approx([1.4, 1.6])
+    assert np.array(rls.covariance) == pytest.approx(np.array([[0.9, -0.4], [-0.4, 0.4]]))
+
+
+def test_held_rows_are_forgotten_as_the_information_is_and_join_at_the_next_excited_row():
+    rls = RecursiveLeastSquares([0.0, 0.0], [1.0, 1.0], forgetting=0.5)
+    assert not rls.update([1.0, 0.0], 2.0)
+    assert not rls.update([1.0, 0.0], 4.0)
+    # held: H = 0.5 * [[1, 0], [0, 0]] + [[1, 0], [0, 0]] = diag(1.5, 0), h = 0.5 * [2, 0] + [4, 0] = [5, 0]
+    assert rls.held_information == [[1.5, 0.0], [0.0, 0.0]] and rls.held_vector == [5.0, 0.0]
+    # P was not forgotten while held (no wind-up): still I
+    assert rls.covariance == [[1.0, 0.0], [0.0, 1.0]]
+    assert rls.update([0.0, 1.0], 3.0)
+    # joined: P = diag(1 / 2.5, 1), theta = [5 / 2.5, 0] = [2, 0]; this row: P phi = [0, 1], denominator
+    # 0.5 + 1: K = [0, 2/3], e = 3: theta = [2, 2]; P = diag(0.4, 1 - 2/3) / 0.5
+    assert rls.theta == pytest.approx([2.0, 2.0])
+    assert np.array(rls.covariance) == pytest.approx(np.array([[0.8, 0.0], [0.0, 2 / 3]]))
 
 
 def test_a_weighted_rls_step_is_the_step_of_a_row_scaled_by_root_weight():
@@ -165,13 +186,14 @@ def test_rls_without_forgetting_reaches_the_batch_solution_of_numpy():
     rls = RecursiveLeastSquares([0.0, 0.0, 0.0], [1e9, 1e9, 1e9])
     for row, value in zip(phi, y):
         rls.update(row.tolist(), float(value))
-    # the rows before the rank reached 3 were held, so compare with numpy on the rows that updated
+    # the rows before the rank reached 3 were held and joined at the first update: numpy on every row
     first = 200 - rls.updates
-    reference, *_ = np.linalg.lstsq(phi[first:], y[first:], rcond=None)
+    assert first >= 2
+    reference, *_ = np.linalg.lstsq(phi, y, rcond=None)
     assert rls.theta == pytest.approx(reference, rel=1e-6)
-    residual = y[first:] - phi[first:] @ reference
+    residual = y - phi @ reference
     assert rls.residual_variance == pytest.approx(residual @ residual / (rls.updates - 3), rel=1e-4)
-    unscaled = np.linalg.inv(phi[first:].T @ phi[first:])
+    unscaled = np.linalg.inv(phi.T @ phi)
     assert np.array(rls.covariance) == pytest.approx(unscaled, rel=1e-4)
 
 

@@ -52,6 +52,17 @@ scaled to unit diagonal, has its least eigenvalue above ``min_excitation``:
 the rank idea of eq. 7 applied to the parameters, made scale-free so that
 amperes and radians per second weigh alike.  Otherwise it holds its
 estimate and says ``excited`` is False.
+
+A held row is not lost: its information (w phi phi^T, w phi y), forgotten
+as F forgets it, is kept aside and joins theta and P at the next excited row
+(the batch solution of the fit's own P and theta with those rows, P never
+forgotten while held: no wind-up).  A start from rest holds the rows at rest,
+which tell U0 from the rest, and the first ramp, which tells kE from U0, until
+their information passes the test: dropped, they left the fit to settle on
+the cruise after, which at one speed cannot tell kE from U0 (the 100 W
+servo's first ramp is 3 rows of 10 ms: its kE went to 0 within 0.4 s of its
+first cruise and U0 to 21 V, with a covariance that claimed 1 %, and the level
+taken from it raised flux or a speed gain at its first stop).
 """
 
 from __future__ import annotations
@@ -262,6 +273,10 @@ class RecursiveLeastSquares:
         self.covariance: list[list[float]] = [[float(initial_variance[i]) if i == j else 0.0 for j in range(n)]
                                               for i in range(n)]
         self.information: list[list[float]] = [[0.0] * n for _ in range(n)]
+        # the rows held since the last update, forgotten as ``information`` is: sum w phi phi^T and sum w phi y
+        self.held_information: list[list[float]] = [[0.0] * n for _ in range(n)]
+        self.held_vector: list[float] = [0.0] * n
+        self._held = False  # whether rows are held aside
         self.excited = False
         self.updates = 0
         self._cost = 0.0  # forgotten sum of w * e_prior * e_posterior: the weighted squared residuals
@@ -292,8 +307,18 @@ class RecursiveLeastSquares:
             for j in range(n):
                 row[j] = lam * row[j] + weighted * phi[j]
         self.excited = _least_scaled_eigenvalue_above(info, self.min_excitation, self._scale, self._lower)
+        held, held_vector = self.held_information, self.held_vector
         if not self.excited:
+            for i in range(n):
+                row = held[i]
+                weighted = weight * phi[i]
+                for j in range(n):
+                    row[j] = lam * row[j] + weighted * phi[j]
+                held_vector[i] = lam * held_vector[i] + weighted * y
+            self._held = True
             return False
+        if self._held:
+            self._merge_held()
         p, theta, p_phi = self.covariance, self.theta, self._p_phi
         spread = 0.0  # phi' P phi
         for i in range(n):
@@ -310,7 +335,7 @@ class RecursiveLeastSquares:
         denominator = lam / weight + spread
         for i in range(n):
             gain = p_phi[i] / denominator
-            theta[i] += gain * error
+            theta[i] = theta[i] + gain * error
             row = p[i]
             for j in range(i, n):  # the upper triangle, mirrored: P stays symmetric to rounding
                 v = (row[j] - gain * p_phi[j]) / lam
@@ -325,6 +350,37 @@ class RecursiveLeastSquares:
         self.updates += 1
         return True
 
+    def _merge_held(self) -> None:
+        """The held rows joined to theta and P: P = (P^-1 + H)^-1, theta = P (P^-1 theta + h); then cleared."""
+        n, held, held_vector = self.n, self.held_information, self.held_vector
+        self._held = False
+        information = _spd_inverse(self.covariance)
+        if information is not None:
+            vector = [0.0] * n
+            for i in range(n):
+                total = held_vector[i]
+                for j in range(n):
+                    total += information[i][j] * self.theta[j]
+                    information[i][j] += held[i][j]
+                vector[i] = total
+            covariance = _spd_inverse(information)
+            if covariance is not None:
+                for i in range(n):
+                    for j in range(i, n):  # symmetric to rounding
+                        v = 0.5 * (covariance[i][j] + covariance[j][i])
+                        covariance[i][j] = covariance[j][i] = v
+                for i in range(n):
+                    total = 0.0
+                    for j in range(n):
+                        total += covariance[i][j] * vector[j]
+                    self.theta[i] = total
+                self.covariance = covariance
+        for i in range(n):
+            held_vector[i] = 0.0
+            row = held[i]
+            for j in range(n):
+                row[j] = 0.0
+
     @property
     def residual_variance(self) -> float:
         """The forgotten mean of the weighted squared residuals, per degree of freedom (nan before n + 1 rows)."""
@@ -334,6 +390,53 @@ class RecursiveLeastSquares:
     def standard_errors(self) -> list[float]:
         """sqrt of P's diagonal: theta's standard errors when rows are weighted by their inverse variance."""
         return [math.sqrt(max(self.covariance[i][i], 0.0)) for i in range(self.n)]
+
+
+def _spd_inverse(matrix: list[list[float]]) -> list[list[float]] | None:
+    """``matrix``^-1 of a symmetric positive definite ``matrix`` (a new list), from its Cholesky factor L
+    (M^-1 = L^-T L^-1); None where it is not positive definite."""
+    n = len(matrix)
+    lower = [0.0] * (n * n)
+    if not _cholesky(matrix, [1.0] * n, 0.0, lower):
+        return None
+    inv_lower = [[0.0] * n for _ in range(n)]  # L^-1, lower triangular, by forward substitution
+    for j in range(n):
+        inv_lower[j][j] = 1.0 / lower[j * n + j]
+        for i in range(j + 1, n):
+            total = 0.0
+            for k in range(j, i):
+                total += lower[i * n + k] * inv_lower[k][j]
+            inv_lower[i][j] = -total / lower[i * n + i]
+    out = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            total = 0.0
+            for k in range(i, n):
+                total += inv_lower[k][i] * inv_lower[k][j]
+            out[i][j] = out[j][i] = total
+    return out
+
+
+def _cholesky(matrix: list[list[float]], scale: list[float], shift: float, lower: list[float]) -> bool:
+    """Whether S M S - shift*I is positive definite, S = diag(``scale``): its Cholesky factor, row-major into
+    ``lower`` (n*n), exists."""
+    n = len(matrix)
+    for i in range(n):
+        row, scale_i, base_i = matrix[i], scale[i], i * n
+        for j in range(i + 1):
+            s = row[j] * scale_i * scale[j]
+            if i == j:
+                s -= shift
+            base_j = j * n
+            for k in range(j):
+                s -= lower[base_i + k] * lower[base_j + k]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                lower[base_i + i] = math.sqrt(s)
+            else:
+                lower[base_i + j] = s / lower[base_j + j]
+    return True
 
 
 def _least_scaled_eigenvalue_above(matrix: list[list[float]], bound: float, scale: list[float],
@@ -351,19 +454,4 @@ def _least_scaled_eigenvalue_above(matrix: list[list[float]], bound: float, scal
         if not d > 0.0:
             return False
         scale[i] = 1.0 / math.sqrt(d)
-    for i in range(n):
-        row, scale_i, base_i = matrix[i], scale[i], i * n
-        for j in range(i + 1):
-            s = row[j] * scale_i * scale[j]
-            if i == j:
-                s -= bound
-            base_j = j * n
-            for k in range(j):
-                s -= lower[base_i + k] * lower[base_j + k]
-            if i == j:
-                if not s > 0.0:
-                    return False
-                lower[base_i + i] = math.sqrt(s)
-            else:
-                lower[base_i + j] = s / lower[base_j + j]
-    return True
+    return _cholesky(matrix, scale, bound, lower)
