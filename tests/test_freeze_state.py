@@ -10,7 +10,7 @@ import math
 import pytest
 
 from dcdiag_daemon.core.detectors.residual import UNESTIMATED
-from dcdiag_daemon.freeze.state import StateMismatch, capture, profile_fingerprint, restore
+from dcdiag_daemon.freeze.state import StateMismatch, capture, packed, profile_fingerprint, restore, unpacked
 from dcdiag_daemon.pipeline import Pipeline
 from dcdiag_daemon.profiles import load_profiles
 
@@ -40,6 +40,19 @@ def test_a_restored_drive_holds_and_judges_as_the_one_copied():
     # from here both judge the same frames the same way, to the last bit of every value
     assert run(replay, log[split:]) == run(daemon, log[split:])
     assert json.dumps(capture(replay.drives[0])) == json.dumps(capture(daemon.drives[0]))
+
+
+def test_a_checkpoint_packed_on_the_loop_unpacks_to_what_capture_gives():
+    daemon = Pipeline(PROFILES, 0.0)
+    run(daemon, every_fault_log(PROFILES[0])[:3000])
+    drive = daemon.drives[0]
+    # the very values, bit for bit: signed zeros, infinities and NaN among the floats of the rings too
+    drive.diagnosis.detectors[1]._blocks.residuals[:3] = [-0.0, math.inf, math.nan]
+    state = capture(drive)
+    assert json.dumps(unpacked(packed(drive))) == json.dumps(state)
+    # a ring of floats is kept beside the packed rest, and unpacked in its place
+    rings = state["attrs"]["diagnosis"]["attrs"]["detectors"]["list"][1]["attrs"]["_blocks"]["attrs"]
+    assert all(type(v) is float for v in rings["residuals"]["list"]) and len(rings["residuals"]["list"]) > 300
 
 
 def test_what_the_drive_shares_stays_shared_and_module_constants_untouched():

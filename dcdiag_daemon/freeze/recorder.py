@@ -22,7 +22,7 @@ from ..codec import FrameDecoder
 from ..core.diagnosis import FaultEvent
 from ..core.profile import DriveProfile
 from .capture import FreezeCapture, Window
-from .state import capture as capture_state, profile_fingerprint
+from .state import packed, profile_fingerprint, unpacked
 from .store import FREEZE_DIRECTORY, SUFFIX, FreezeStore, freeze_name
 from .writer import MAX_PENDING, FreezeWriter
 
@@ -51,7 +51,7 @@ class FreezeRecorder:
         self._new_capture(profiles, decoder)
 
     def _new_capture(self, profiles: Sequence[DriveProfile], decoder: FrameDecoder) -> None:
-        self.capture = FreezeCapture(profiles, decoder, self.before, self.after, snapshot=capture_state)
+        self.capture = FreezeCapture(profiles, decoder, self.before, self.after, snapshot=packed)
         self.on_frame = self.capture.on_frame  # or the pipeline's keeping (watch), as the engine does
         self._drives = [{"drive": p.name, "node_id": p.node_id, "profile": profile_fingerprint(p)} for p in profiles]
 
@@ -101,9 +101,13 @@ class FreezeRecorder:
         if checkpoint is None:
             return None
         header = {"format": STATE_FORMAT, **self._drives[window.drive], "file": window.key,
-                  "after_step": checkpoint.time if math.isfinite(checkpoint.time) else None,
-                  "state": checkpoint.state}
-        return lambda: (json.dumps(header, separators=(",", ":")) + "\n").encode("ascii")
+                  "after_step": checkpoint.time if math.isfinite(checkpoint.time) else None}
+        state = checkpoint.state  # packed (state.py)
+
+        def made() -> bytes:
+            text = json.dumps({**header, "state": unpacked(state)}, separators=(",", ":"))
+            return (text + "\n").encode("ascii")
+        return made
 
     def _unique(self, name: str) -> str:
         """``name``, or with -2, -3 ... where it is taken (two raises in one millisecond, or a replay again)."""

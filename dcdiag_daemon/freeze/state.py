@@ -7,8 +7,9 @@ exponentially, and a cruise between two moves may last any time.  No
 bounded "before" part replays such a memory; a copy of the state does.  So
 the capture takes, now and then, a checkpoint of each drive (``capture``: the
 drive's step assembler and diagnosis, every detector, estimate and debouncer
-in it), a freeze file's frames begin right after the checkpoint it chose, and
-the checkpoint is written beside the file as its state header; ``replay``
+in it; kept ``packed``), a freeze file's frames begin right after the
+checkpoint it chose, and the checkpoint is written beside the file as its
+state header (``unpacked`` and made JSON on the writer thread); ``replay``
 loads it into its new drive (``restore``) before the first frame, and from
 there judges exactly as the daemon did.
 
@@ -40,16 +41,17 @@ import enum
 import hashlib
 import importlib
 import inspect
+import marshal
 import sys
 from collections import deque
 from collections.abc import Iterable
 from typing import Any
 
 from ..errors import DataError
+from .capture import FLOAT_ITEMS, plain_items
 
 PACKAGE = "dcdiag_daemon"
 _PLAIN = frozenset((bool, int, float, str))
-_PLAIN_OR_NONE = _PLAIN | {type(None)}
 
 
 class StateMismatch(DataError, ValueError):
@@ -64,6 +66,38 @@ def profile_fingerprint(profile: object) -> str:
 def capture(root: object) -> Any:
     """``root`` and everything it holds, as JSON values (see the module's docstring)."""
     return _Capture().value(root, "drive")
+
+
+def packed(root: object) -> tuple[bytes, list[list[float]]]:
+    """``capture(root)`` as a few objects: what a checkpoint keeps on the daemon loop (freeze/capture.py).
+
+    A checkpoint is kept for seconds, eight drives' four at a time; as ``capture``'s thousand or so dicts
+    and lists each, kept alive, the interpreter's garbage collector walked them over and over, which cost
+    the loop about as much as taking them.  Packed, they are one bytes object (``marshal``, format 2: no
+    back-references, whose table costs more than they save here), but for the lists of floats (the
+    rings), kept beside it as copies: packing their floats costs more than walking a list does.
+    ``unpacked`` gives the very values ``capture`` gave, on the writer thread, which writes them as JSON.
+    """
+    walk = _Capture(floats=[])
+    tree = walk.value(root, "drive")
+    assert walk.floats is not None
+    return marshal.dumps(tree, 2), walk.floats
+
+
+def unpacked(state: tuple[bytes, list[list[float]]]) -> Any:
+    """What ``packed`` packed: ``capture``'s values."""
+    data, floats = state
+    return _unpack_floats(marshal.loads(data), floats)
+
+
+def _unpack_floats(value: Any, floats: list[list[float]]) -> Any:
+    items = value.items() if type(value) is dict else enumerate(value) if type(value) is list else ()
+    for key, item in items:
+        if type(item) is bytes:  # a list of floats's place: nothing else of capture's values is bytes
+            value[key] = floats[int(item)]
+        elif type(item) is dict or type(item) is list:
+            _unpack_floats(item, floats)
+    return value
 
 
 def restore(root: object, state: Any) -> None:
@@ -102,7 +136,8 @@ _PACKAGE_OBJECTS: dict[type, tuple[str, list[str] | None] | None] = {}
 
 
 class _Capture:
-    def __init__(self) -> None:
+    def __init__(self, floats: list[list[float]] | None = None) -> None:
+        self.floats = floats  # packing (``packed``): the lists of floats, each in its place as its index
         self.seen: dict[int, int] = {}  # id of an object or list -> its number
         self.keep: list[object] = []  # what was numbered, alive until the capture ends: ids stay unique
 
@@ -166,7 +201,11 @@ class _Capture:
         return {"#": n, "object": name, "attrs": attrs}
 
     def _items(self, values: list | deque, where: str) -> list:
-        if _PLAIN_OR_NONE.issuperset(map(type, values)):  # a ring of floats, most often: as it is
+        plain = plain_items(values)
+        if plain == FLOAT_ITEMS and self.floats is not None:  # a ring of floats, most often
+            self.floats.append(list(values))
+            return b"%d" % (len(self.floats) - 1)
+        if plain:  # as it is
             return list(values)
         return [self.value(v, f"{where}[{i}]") for i, v in enumerate(values)]
 

@@ -331,11 +331,15 @@ class EdgeNode(Observer):
                 self._send("DDEATH", drive.name, [], qos=0)
                 device.born = False
             return
+        if device.born and now - device.last_data < interval:
+            # its values go at most ``rate`` a second: made then, from the snapshot of then, not from each of
+            # the daemon's (four a second); new metrics (a reload) are born then too
+            return
         metrics = payload.drive_metrics(drive, device.fault_metrics)
         signature = {n: m.datatype for n, m in metrics.items()}
         if not device.born or signature != {n: m.datatype for n, m in device.sent.items()}:
             self._device_birth(drive.name, device, metrics)  # first, back from silence, or new metrics
-        elif now - device.last_data >= interval:
+        else:
             self._send_changes(drive.name, metrics, device.sent)
             device.last_data = now
 
