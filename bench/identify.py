@@ -14,6 +14,11 @@ mean error and its range, the share within the issue's target (R, kE = kM
 +-3 %, L, J, kfr +-10 %), the median 95 % half-width and the share of runs
 whose 95 % interval holds the true value (target >= 90 %).
 
+``--motors servo-100W,drive-1kW``: the accuracy table of those motors only.
+``--rounding [--runs N]``: kfr of the 100 W servo with its friction current at
+nominal speed at 0.85, 1 and 1.15 of the current signal's resolution (what
+limits kfr on that drive: docs/identify.md).
+
 ``--cruise``: each motor's "cruise" preset, its held stretch alone (one
 speed: J must come out not identifiable) and whole (six loads within one
 held stretch: the mechanical fit's misfit).
@@ -38,7 +43,7 @@ from dcdiag_daemon.codec import SHIPPED_DRIVES
 from dcdiag_daemon.commands.identify import read_steps, resolution
 from dcdiag_daemon.core.estimator import Resolution
 from dcdiag_daemon.core.identification import PARAMETERS, Steps, identify
-from dcdiag_daemon.core.profile import Limits, MotorParameters
+from dcdiag_daemon.core.profile import DriveProfile, Limits, MotorParameters
 from dcdiag_daemon.core.simulator import DriveSimulator
 from dcdiag_daemon.core.trajectory import preset
 from dcdiag_daemon.profiles import load_profile
@@ -94,10 +99,9 @@ def quantised(values: np.ndarray, resolution: float) -> np.ndarray:
     return np.round(values / resolution) * resolution
 
 
-def _identify_batch(task: tuple[int, list[int]]) -> list[dict[str, tuple[float, float]]]:
-    """Simulate the seeded runs ``seeds`` of motor number ``index`` and identify each: name -> (value, half-width)."""
-    index, seeds = task
-    profile = motors()[index]
+def _identify_batch(task: tuple[DriveProfile, list[int]]) -> list[dict[str, tuple[float, float]]]:
+    """Simulate the seeded runs ``seeds`` of ``profile``'s motor and identify each: name -> (value, half-width)."""
+    profile, seeds = task
     cycle = preset("cnc", profile)
     trajectory = cycle.repeat(int(math.ceil(SECONDS / cycle.duration)) + 1)
     n = int(round(SECONDS / profile.step))
@@ -116,21 +120,22 @@ def _nice() -> None:
     os.nice(10)
 
 
-def accuracy(runs: int, workers: int, seed: int = 0) -> list[str]:
+def accuracy(runs: int, workers: int, seed: int = 0, profiles: list[DriveProfile] | None = None,
+             parameters: tuple[str, ...] = PARAMETERS) -> list[str]:
     lines = ["| motor | parameter | mean error | error range | within target | median 95 % half-width "
              "| 95 % interval holds the truth |", "|---|---|---|---|---|---|---|"]
-    profiles = motors()
+    profiles = motors() if profiles is None else profiles
     tasks = [(i, list(range(seed + first, seed + min(first + BATCH, runs))))
              for first in range(0, runs, BATCH) for i in range(len(profiles))]  # the motors abreast
     results = []
     with ProcessPoolExecutor(max_workers=workers, initializer=_nice) as pool:
-        for (i, seeds), batch in zip(tasks, pool.map(_identify_batch, tasks)):
+        for (i, seeds), batch in zip(tasks, pool.map(_identify_batch, [(profiles[i], s) for i, s in tasks])):
             results.append(batch)
             print(f"{profiles[i].name}: seeds {seeds[0]}-{seeds[-1]} done", file=sys.stderr, flush=True)
     missed = []
     for i, profile in enumerate(profiles):
         found = [one for (index, _), batch in zip(tasks, results) if index == i for one in batch]
-        for p in PARAMETERS:
+        for p in parameters:
             truth = getattr(profile.motor, p)
             err = np.array([f[p][0] / truth - 1.0 for f in found])
             half = np.array([f[p][1] / truth for f in found])
@@ -144,6 +149,15 @@ def accuracy(runs: int, workers: int, seed: int = 0) -> list[str]:
     lines.append(f"\n{runs} runs per motor; the interval holds the truth in fewer than {100 * COVERAGE_TARGET:.0f} % "
                  f"of them for: {', '.join(missed) if missed else 'none'}")
     return lines
+
+
+def rounding_servos() -> list[DriveProfile]:
+    """The 100 W servo with its friction current at nominal speed, kfr*omega_nom/kM, at 0.85, 1 and 1.15 of the
+    current signal's resolution (0.0085, 0.01 and 0.0115 A, each read as 0.01 A at every cruise)."""
+    servo = motors()[3]
+    m = servo.motor
+    return [replace(servo, name=f"servo-100W kfr {share * m.kfr:.3g}", motor=replace(m, kfr=share * m.kfr))
+            for share in (0.85, 1.0, 1.15)]
 
 
 def cruise(seed: int = 5) -> list[str]:
@@ -206,6 +220,10 @@ if __name__ == "__main__":
     parser.add_argument("--accuracy", action="store_true", help="seeded runs per motor: docs/identify.md's table")
     parser.add_argument("--runs", type=int, default=100, metavar="N", help="seeded runs per motor (default 100)")
     parser.add_argument("--workers", type=int, default=2, metavar="W", help="processes, at nice 10 (default 2)")
+    parser.add_argument("--motors", metavar="NAMES", help="comma-separated motor names for --accuracy (default all: "
+                        + ", ".join(p.name for p in motors()) + ")")
+    parser.add_argument("--rounding", action="store_true", help="kfr of the 100 W servo whose friction current is "
+                        "0.85, 1 and 1.15 of the current's resolution: docs/identify.md's rounding table")
     parser.add_argument("--cruise", action="store_true", help="the cruise preset per motor: docs/identify.md's "
                         "cruise table")
     parser.add_argument("--detection", type=int, metavar="N", help="calibrate's N runs for the true and the "
@@ -215,9 +233,19 @@ if __name__ == "__main__":
         print("\n".join(detection(args.detection)))
     elif args.cruise:
         print("\n".join(cruise()))
+    elif args.rounding:
+        print("\n".join(accuracy(args.runs, args.workers, profiles=rounding_servos(), parameters=("kfr",))))
     elif args.accuracy:
         started = time.perf_counter()
-        print("\n".join(accuracy(args.runs, args.workers)))
+        chosen = None
+        if args.motors:
+            names = args.motors.split(",")
+            chosen = [p for p in motors() if p.name in names]
+            unknown = sorted(set(names) - {p.name for p in chosen})
+            if unknown:
+                parser.error(f"--motors: no motor named {', '.join(unknown)}; expected some of "
+                             + ", ".join(p.name for p in motors()))
+        print("\n".join(accuracy(args.runs, args.workers, profiles=chosen)))
         print(f"{time.perf_counter() - started:.0f} s; load average {os.getloadavg()[0]:.1f}", file=sys.stderr)
     else:
         print(run(False))

@@ -1,6 +1,7 @@
 """identify: the motor's parameters from a recorded run, against the simulator's true motor."""
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -11,6 +12,7 @@ import pytest
 
 from dcdiag_daemon.core.estimator import Resolution
 from dcdiag_daemon.core.identification import IdentificationError, Steps, identify
+from dcdiag_daemon.core.profile import Limits, MotorParameters
 from dcdiag_daemon.core.simulator import DriveSimulator
 from dcdiag_daemon.core.trajectory import Trajectory, preset, preset_acceleration
 from dcdiag_daemon.profiles import load_profile
@@ -138,6 +140,29 @@ def test_a_cruise_at_constant_speed_identifies_neither_j_nor_r_apart_from_ke():
     r = result.estimate("R")
     assert not r.identified and "R and kE cannot be told apart at one constant speed" in r.reason
     assert "J" not in result.identified() and "R" not in result.identified()
+
+
+def test_a_servo_whose_current_settles_within_a_step_keeps_l_and_says_why_and_kfr_holds_its_rounding():
+    # the 100 W servo of bench/identify.py, its friction current at 300 rad/s 2.3e-6 * 300 / 0.06 = 0.0115 A,
+    # which the DBC's 0.01 A reads as 0.01 A at every cruise: 13 % off, one error per rounding level
+    x = load_profile(X_AXIS)
+    motor = MotorParameters(R=2.4, L=3.6e-3, kE=0.06, kM=0.06, J=3e-5, kfr=2.3e-6)
+    servo = replace(x, name="servo", motor=motor, nominal_speed=300.0, nominal_voltage=48.0,
+                    limits=Limits(current=10.0, voltage=48.0, speed=400.0))
+    (steps,) = simulated_steps(servo, cnc(servo, 12.0), 12.0, seed=3)
+    steps = replace(steps, current=np.round(steps.current / 0.01) * 0.01, speed=np.round(steps.speed / 1e-4) * 1e-4,
+                    voltage=np.round(steps.voltage / 0.01) * 0.01)
+    result = identify(steps, servo, Resolution(current=0.01, speed=1e-4, voltage=0.01))
+    kfr = result.estimate("kfr")
+    assert abs(kfr.value - motor.kfr) <= kfr.half_width, kfr
+    l = result.estimate("L")
+    assert abs(l.value / motor.L - 1) <= TARGETS["L"] and abs(l.value - motor.L) <= l.half_width, l
+    # its interval wider than a quarter of L's band (+-2.5 %): not written, and the reason is the quadrature
+    # term, at L/R = 3.6 mH / 2.4 ohm = 1.5 ms, 1.5 steps of 1 ms (as identified: within the interval)
+    assert not l.identified and "L" not in result.identified()
+    assert "quadrature term's" in l.reason and "at a step T well below L/R" in l.reason, l
+    tau = float(re.search(r"L/R is ([0-9.]+) ms", l.reason).group(1))
+    assert abs(tau / 1.5 - 1) <= TARGETS["L"], l.reason
 
 
 def test_a_load_that_steps_while_the_command_is_held_leaves_j_and_kfr_unidentified():

@@ -55,8 +55,16 @@ carries that stretch's load for the share of its steps inside it.
 
 A parameter is *identified* when its 95 % interval is narrower than a
 quarter of its tolerance band on either side (``BAND_SHARE``: the bands
-``calibrate`` draws serviceable drives from): a value less certain than
-that cannot tell a serviceable drive from the edge of its band.  And only
+``calibrate`` draws serviceable drives from): ``--write`` makes the value
+found the centre of that band, so a value whose interval is wider could
+move the band by more than a quarter of its width, and a serviceable
+drive then calibrates as one at the edge of its band.  The rule is the
+same for every parameter (R +-3.75 %, L +-2.5 %, kE = kM +-5 %, J +-10 %,
+kfr +-37.5 % with the default bands).  An interval merely narrower than the
+band (half of it) would not do more: it would write J at +-20 % and kfr
+at +-75 %, and still not the 100 W servo's L of bench/identify.py, whose
++-7 % comes from telling L*dI from the trapezoid's error at L/R = 1.5
+steps (docs/identify.md); that reason is the one given.  And only
 when the fits it comes from describe the log: a fit whose residuals are
 more than ``MISFIT`` times what the rows' variances allow has a model
 error, not noise (a load that steps while the command is held, which the
@@ -454,13 +462,15 @@ def _estimates(profile: DriveProfile, electrical: Fit | None, mechanical: Fit, q
     dof = min(mechanical.rows - mechanical.theta.size, electrical.rows - 3 if electrical is not None else math.inf)
     z = t_quantile(0.5 + CONFIDENCE / 2.0, float(max(dof, 1)))
     values: dict[str, tuple[float, float]] = {}  # name -> (value, standard error)
+    quadrature_share = math.nan  # of L's variance: the quadrature error's (``_without_quadrature``)
     a, b = float(mechanical.theta[0]), float(mechanical.theta[1])
     cov_m = mechanical.covariance
     if electrical is not None:
         for i, name in enumerate(("R", "L", "kE")):
             values[name] = (float(electrical.theta[i]), float(electrical.standard_errors[i]))
         values["kM"] = values["kE"]
-        values["L"] = _without_quadrature(electrical, quadrature, profile.step)
+        l_value, l_error, quadrature_share = _without_quadrature(electrical, quadrature, profile.step)
+        values["L"] = (l_value, l_error)
     if "kE" in values:
         ke, se_ke = values["kE"]
         j = ke / a
@@ -488,7 +498,7 @@ def _estimates(profile: DriveProfile, electrical: Fit | None, mechanical: Fit, q
         ok = (not misfit and math.isfinite(value) and value > 0.0 and math.isfinite(half)
               and half <= limit * abs(value))
         reason = "" if ok else misfit or _reason(name, value, half, limit, profile, electrical, mechanical,
-                                                 largest_acceleration, largest_rate, steps)
+                                                 largest_acceleration, largest_rate, steps, quadrature_share)
         out.append(Estimate(name, value, half, current, ok, reason))
     return out
 
@@ -500,9 +510,9 @@ def _misfit(name: str, label: str, result: Fit) -> str:
             "model does not describe; record a move whose load changes only where the command does")
 
 
-def _without_quadrature(electrical: Fit, mechanical: Fit, step: float) -> tuple[float, float]:
-    """L and its standard error from the electrical fit's L' = L + R*T*c and a mechanical fit's beta = (kM/J)*c
-    over the same windows.
+def _without_quadrature(electrical: Fit, mechanical: Fit, step: float) -> tuple[float, float, float]:
+    """L, its standard error and the share of its variance that is the mechanical fit's, from the electrical
+    fit's L' = L + R*T*c and a mechanical fit's beta = (kM/J)*c over the same windows.
 
     L = L' - R*T*beta/a (a = kM/J); its variance by the delta method, the
     two fits taken as independent (they share the current readings, whose
@@ -515,8 +525,11 @@ def _without_quadrature(electrical: Fit, mechanical: Fit, step: float) -> tuple[
     grad_m = np.array([r * step * beta / a**2, -r * step / a])  # d L / d (a, beta)
     cov_e = electrical.covariance[np.ix_([0, 1], [0, 1])]
     cov_m = mechanical.covariance[np.ix_([0, QUADRATURE], [0, QUADRATURE])]
-    variance = float(grad_e @ cov_e @ grad_e + grad_m @ cov_m @ grad_m)
-    return value, math.sqrt(variance) if math.isfinite(variance) and variance >= 0.0 else math.inf
+    from_mechanical = float(grad_m @ cov_m @ grad_m)
+    variance = float(grad_e @ cov_e @ grad_e) + from_mechanical
+    if not (math.isfinite(variance) and variance >= 0.0):
+        return value, math.inf, math.nan
+    return value, math.sqrt(variance), from_mechanical / variance if variance > 0.0 else math.nan
 
 
 def _no_voltage(name: str) -> str:
@@ -534,16 +547,24 @@ def _correlation(result: Fit, i: int, j: int) -> float:
 
 
 def _reason(name: str, value: float, half: float, limit: float, profile: DriveProfile, electrical: Fit | None,
-            mechanical: Fit, largest_acceleration: float, largest_rate: float, steps: Steps) -> str:
+            mechanical: Fit, largest_acceleration: float, largest_rate: float, steps: Steps,
+            quadrature_share: float = math.nan) -> str:
     spread = ("undetermined" if not math.isfinite(half) or not math.isfinite(value) or value == 0
               else f"+-{100 * half / abs(value):.3g} %")
-    need = f"its 95 % interval is {spread}, identify needs +-{100 * limit:.3g} % (a quarter of its tolerance band)"
+    need = (f"its 95 % interval is {spread}, identify needs +-{100 * limit:.3g} % (a quarter of its tolerance band: "
+            "a value less certain would move the band calibrate draws serviceable drives from by more than a quarter "
+            "of its width)")
     if name in ("R", "kE") and electrical is not None and abs(_correlation(electrical, 0, 2)) > CORRELATED:
         return ("R and kE cannot be told apart at one constant speed: current and speed vary together in this log "
                 f"({need}); move at several speeds, or under a changing load")
     if name == "L":
-        return (f"L needs changes of current: the largest |dI/dt| in this log is {largest_rate:.3g} A/s ({need}); "
-                "record ramps, whose starts and ends step the current")
+        tau = value / electrical.theta[0] if electrical is not None and electrical.theta[0] > 0 else math.nan
+        split = (f"; {100 * quadrature_share:.0f} % of its variance is the quadrature term's, the trapezoid's error "
+                 "R*c*T*dI that looks like L*dI where the current settles within a step or two"
+                 if math.isfinite(quadrature_share) else "")
+        return (f"L needs changes of current, resolved in time: the largest |dI/dt| in this log is "
+                f"{largest_rate:.3g} A/s and L/R is {tau * 1e3:.3g} ms, {tau / profile.step:.2g} steps ({need}{split}); "
+                "record ramps, whose starts and ends step the current, at a step T well below L/R")
     if name in ("J", "kM") or (name == "kfr" and abs(_correlation(mechanical, 0, 1)) > CORRELATED):
         accel = preset_acceleration(profile)
         rel = half / abs(value) if math.isfinite(half) and value else math.inf
