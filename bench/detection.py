@@ -173,6 +173,19 @@ def false_raises(events: Iterable[FaultEvent], onset: float, step: float) -> lis
     return [e for e in events if e.transition is Transition.RAISE and not _at_or_after(e, onset, step)]
 
 
+def while_faulty(events: Iterable[tuple[float, str, str, str]], onset: float, step: float) -> tuple[int, int]:
+    """(raises, clears) at or after ``onset`` of an Outcome's events: the fault is held to the run's end, so
+    every clear after the onset is a clear while faulty (issue 12 item 5: a fault that persists stays raised)."""
+    raises = clears = 0
+    for time_, _kind, transition, _cause in events:
+        if time_ >= onset - 0.5 * step:
+            if transition == Transition.RAISE.value:
+                raises += 1
+            elif transition == Transition.CLEAR.value:
+                clears += 1
+    return raises, clears
+
+
 def excited_seconds(excited: Sequence[float], onset: float, until: float, span: float, step: float) -> float:
     """Seconds of excited motion from ``onset`` to ``until``: ``span`` per excited window ending in between.
 
@@ -213,6 +226,7 @@ class Outcome:
     false_raises: list[tuple[float, str]] = field(default_factory=list)
     steps: int = 0
     estimate_errors: dict[str, float] = field(default_factory=dict)
+    step: float = 1e-3  # the profile's step (s); every profile of the campaign has 1 ms
 
 
 def resolution_of(profile: DriveProfile) -> dict[str, float]:
@@ -285,7 +299,7 @@ def judge_task(task: Task) -> list[Outcome]:
                           [(e.time, e.kind.label, e.transition.value, e.cause) for e in events[r]],
                           false_raises=[(e.time, e.kind.label) for e in false_raises(events[r], onset, step)],
                           steps=task.steps if spec.fault is None else int(round(onset / step)),
-                          estimate_errors=estimated[r] if spec.fault is None else {})
+                          estimate_errors=estimated[r] if spec.fault is None else {}, step=step)
         if first is not None:
             outcome.detected = True
             outcome.detect_ms = 1e3 * (first.time - onset)
@@ -371,8 +385,8 @@ def _s(values: Sequence[float]) -> str:
 
 def detection_table(outcomes: Sequence[Outcome], case_list: Sequence[Case], trajectories: Sequence[str]) -> list[str]:
     lines = ["| fault | trajectory | detected | named right (of detected) | time to detect, median / worst (ms) "
-             "| excited s to detect, median / worst | false raises before onset |",
-             "|---|---|---|---|---|---|---|"]
+             "| excited s to detect, median / worst | false raises before onset | raises / clears while faulty |",
+             "|---|---|---|---|---|---|---|---|"]
     for case in case_list:
         for trajectory in trajectories:
             mine = [o for o in outcomes if o.label == case.name and o.trajectory == trajectory]
@@ -387,8 +401,14 @@ def detection_table(outcomes: Sequence[Outcome], case_list: Sequence[Case], traj
                 named += " of those named"
             lines.append(f"| {case.name} | {trajectory} | {'' if target_ok else '**'}{len(hit)} of {len(mine)}"
                          f"{'' if target_ok else '**'} | {named} | {_ms([o.detect_ms for o in hit])} "
-                         f"| {_s([o.detect_excited_s for o in hit])} | {sum(len(o.false_raises) for o in mine)} |")
+                         f"| {_s([o.detect_excited_s for o in hit])} | {sum(len(o.false_raises) for o in mine)} "
+                         f"| {_while_faulty(mine)} |")
     return lines
+
+
+def _while_faulty(outcomes: Sequence[Outcome]) -> str:
+    counts = [while_faulty(o.events, o.onset, o.step) for o in outcomes]
+    return f"{sum(r for r, _ in counts)} / {sum(c for _, c in counts)}"
 
 
 def profile_table(outcomes: Sequence[Outcome], case_list: Sequence[Case], trajectories: Sequence[str]) -> list[str]:
@@ -441,10 +461,15 @@ def target_lines(faulty: Sequence[Outcome], serviceable: Sequence[Outcome], case
             return f"- {name}: **met** in all {cells} fault x trajectory cells"
         return f"- {name}: **missed** in {len(missing)} of {cells} cells: " + "; ".join(missing)
 
+    clears = [(o, while_faulty(o.events, o.onset, o.step)[1]) for o in faulty]
+    flapping = [o for o, c in clears if c]
     lines = [verdict(f"detected in >= {DETECTION_TARGET:.0%} of runs", detection),
              verdict(f"the right cause named in >= {NAMING_TARGET:.0%} of detected runs", naming),
              verdict(f"time to detect: abrupt <= {ABRUPT_TARGET_MS:g} ms, others <= {EXCITED_TARGET_S:g} s of "
-                     "excited motion (worst run)", timing)]
+                     "excited motion (worst run)", timing),
+             f"- a fault that persists stays raised (no clear while faulty): "
+             f"{'**met**' if not flapping else '**not met**'} ({sum(c for _, c in clears)} clears in "
+             f"{len(flapping)} of {len(faulty)} faulty runs)"]
     for trajectory in trajectories:
         mine = [o for o in serviceable if o.trajectory == trajectory]
         steps, raised = sum(o.steps for o in mine), sum(bool(o.false_raises) for o in mine)

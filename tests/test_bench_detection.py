@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from bench.detection import (CAUSE_LABELS, cases, excited_seconds, false_raises, first_raise, named_cause)
+from bench.detection import (CAUSE_LABELS, cases, excited_seconds, false_raises, first_raise, named_cause,
+                             while_faulty)
 from dcdiag_daemon.codec import SHIPPED_DRIVES
 from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.core.diagnosis import FaultEvent
@@ -51,6 +52,16 @@ def test_false_raises_are_the_raises_before_the_onset():
     late = FaultEvent(3.999, FaultKind.RESIDUAL, RAISE, 2.0)  # one step before the onset: still serviceable
     assert false_raises([late], 4.0, T) == [late]
     assert len(false_raises(EVENTS, float("inf"), T)) == 4  # a serviceable run: every raise
+
+
+def test_raises_and_clears_while_faulty_are_those_at_or_after_the_onset():
+    # as an Outcome keeps them: the residual's raise and clear before 4 s are a serviceable drive's; from the
+    # onset's own step on, eq. 19 raises, clears and raises again (a flap), and R raises
+    events = [(e.time, e.kind.label, e.transition.value, e.cause) for e in EVENTS]
+    events += [(4.65, "unidentifiable", "clear", ""), (4.9, "unidentifiable", "raise", "")]
+    assert while_faulty(events, 4.2, T) == (4, 1)
+    assert while_faulty(events, 1.0, T) == (5, 2)
+    assert while_faulty(events, 5.0, T) == (0, 0)
 
 
 def test_excited_seconds_count_the_learnt_windows_from_the_onset_to_the_raise():
