@@ -60,10 +60,10 @@ def watching(seen):
                      on_bus_fault=lambda bus, event, freeze, message, now: seen.append(event))
 
 
-def replayed(path, freeze_dir=None):
+def replayed(path, freeze_dir=None, profiles=PROFILES):
     """(kind, time) of each raise replaying ``path`` (as the daemon's pipeline times them), and the report."""
     seen = []
-    replay = Replay(PROFILES, 0x7E, observers=[watching(seen)])
+    replay = Replay(profiles, 0x7E, observers=[watching(seen)])
     if freeze_dir is not None:
         replay.freeze_frames(str(freeze_dir), BEFORE, AFTER)
     replay_file(replay, str(path))
@@ -77,18 +77,19 @@ def same_moment(a, b):
     return abs(a - b) <= 1e-6
 
 
-def assert_each_file_raises_its_fault(files):
-    """``files``: (path, kind, time of the raise it was written for)."""
+def assert_each_file_raises_its_fault(files, profiles=PROFILES):
+    """``files``: (path, kind, time of the raise it was written for) of the drive of ``profiles``."""
+    node = profiles[0].node_id
     for path, kind, raised in files:
-        again, _ = replayed(path)
+        again, _ = replayed(path, profiles=profiles)
         assert any(k is kind and same_moment(t, raised) for k, t in again), (path, kind, raised, again)
         frames = list(can.CanutilsLogReader(str(path)))  # python-can reads it (an error frame's classes it drops)
         # the frames begin after the newest checkpoint of the drive's state at least BEFORE before the raise
         assert raised - BEFORE - CHECKPOINT_EVERY - 1e-6 <= frames[0].timestamp
         assert frames[-1].timestamp <= raised + AFTER + 1e-6
-        # the x-axis's COB-IDs and SYNC; the bus's file has its error frames too (read as candump -L wrote them)
+        # the drive's COB-IDs and SYNC; the bus's file has its error frames too (read as candump -L wrote them)
         frames = list(read_candump(str(path)))
-        assert {can_id for _, can_id, _, _, _, error in frames if not error} <= {0x080, 0x181, 0x281}
+        assert {can_id for _, can_id, _, _, _, error in frames if not error} <= {0x080, 0x180 + node, 0x280 + node}
         assert any(error for *_, error in frames) == (kind is FaultKind.BUS)
 
 
@@ -127,15 +128,19 @@ def test_replay_keeps_a_file_per_raise_that_replays_to_the_same_fault(tmp_path):
 CAUSE_CASES = (("resistance:x1.3@3s", 8.0), ("demagnetisation:x0.8@3s", 8.0), ("current-sensor:offset:0.6A@3s", 8.0),
                ("speed-sensor:gain:x1.1@3s", 8.0), ("position-sensor:gain:x1.1@3s", 8.0))
 # The mechanical fit learns kM/J and kfr/J in commanded accelerations only (a load step at a constant plan reads
-# as they would): on this trajectory friction x5, inertia x2 and a lost load raise nothing within 16 s, so their
-# round trip is not shown here (LOAD's is, by the every-fault log's overload above).
-NOT_RAISED = {FaultKind.FRICTION, FaultKind.INERTIA}
+# as they would), so its kinds want a fault severe enough for the simulator's cnc trajectory: inertia x3 on the
+# x-axis raises inertia 12.2 s after its onset (seeds 0, 1 and 7; x2 raised nothing within 16 s when this test
+# was written); friction x5 and x10 raise nothing within 16 s on the x-axis, nor x10 on the z-axis, whose friction
+# x20 raises friction 6.3-6.4 s after its onset (seeds 0-2 and 7).  (LOAD's round trip is the every-fault log's
+# overload above.)
+MECHANICAL_CASES = (("x-axis", "inertia:x3@3s", 16.0, FaultKind.INERTIA),
+                    ("z-axis", "friction:x20@3s", 10.0, FaultKind.FRICTION))
 
 
-def simulated_log(path, spec, seconds):
-    source = FrameSource([SimulatedDrive(PROFILES[0], (parse_fault(spec),))], 7, horizon=seconds)
+def simulated_log(path, spec, seconds, profiles=PROFILES):
+    source = FrameSource([SimulatedDrive(profiles[0], (parse_fault(spec),))], 7, horizon=seconds)
     messages = [(t, can.Message(arbitration_id=can_id, data=data, is_extended_id=extended, channel="vcan0"))
-                for t, can_id, data, extended in source.chunk(round(seconds / PROFILES[0].step))]
+                for t, can_id, data, extended in source.chunk(round(seconds / profiles[0].step))]
     path.write_text("".join(candump_line(m) for m in timed(messages, T0)), encoding="ascii")
 
 
@@ -154,8 +159,23 @@ def test_each_cause_kinds_file_replays_to_its_raise(tmp_path):
             firsts.setdefault(kind, (tmp_path / f"freeze-{n}" / fault["freeze"].rsplit("/", 1)[1], kind, raised))
         assert_each_file_raises_its_fault(firsts.values())
         raised_kinds |= set(firsts)
-    causes = {kind for kind in FaultKind if kind >= FaultKind.RESISTANCE} - NOT_RAISED - {FaultKind.LOAD}
+    mechanical = {kind for *_, kind in MECHANICAL_CASES}
+    causes = {kind for kind in FaultKind if kind >= FaultKind.RESISTANCE} - mechanical - {FaultKind.LOAD}
     assert causes <= raised_kinds, sorted(k.name for k in causes - raised_kinds)
+
+
+@pytest.mark.parametrize("drive, spec, seconds, kind", MECHANICAL_CASES)
+def test_the_mechanical_fits_kinds_file_replays_to_its_raise(tmp_path, drive, spec, seconds, kind):
+    """Friction and inertia: the fit remembers seconds of excited motion before the file's frames begin, which
+    only the state header carries; its first file, replayed alone, raises it at the same moment."""
+    profiles = load_profiles([DRIVES / f"{drive}.yaml"])
+    log = tmp_path / "case.log"
+    simulated_log(log, spec, seconds, profiles)
+    raises, report = replayed(log, tmp_path / "freeze", profiles)
+    fault = next(f for f in report["drives"][0]["faults"] if FaultKind[f["kind"].upper()] is kind)
+    [raised] = [t for k, t in raises if k is kind and abs(t - fault["raised"]) < 2e-3]
+    assert_each_file_raises_its_fault([(tmp_path / "freeze" / fault["freeze"].rsplit("/", 1)[1], kind, raised)],
+                                      profiles)
 
 
 def test_the_live_daemon_keeps_freeze_frames_its_history_and_faults_command_name(tmp_path):
