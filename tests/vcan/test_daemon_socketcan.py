@@ -326,6 +326,15 @@ def faults(alarms):
     return [a["Fault"] for a in alarms]
 
 
+def fault_numbers(names):
+    """Fault names as the daemon's snapshot gives them -> the Fault values of the shipped DBC's table."""
+    import cantools
+
+    choices = cantools.database.load_file(str(DBC)).get_message_by_frame_id(ALARM_ID).get_signal_by_name("Fault").choices
+    by_name = {str(label): value for value, label in choices.items()}
+    return {by_name[name] for name in names}
+
+
 # -- 1: a healthy and a faulty drive, played by canplayer ---------------------
 
 
@@ -455,10 +464,11 @@ def test_odd_frames_are_counted_without_crash_or_alarm(run):
     assert a["errors"] == 0 and o["alive"]
     assert o["summary"], "no periodic summary line with the malformed count"
     assert f"; {a['frames']['malformed']} malformed; " in o["summary"][1], o["summary"]
-    # no alarm but the 5 s repeat of the "no data" that is active since the last log, and the
-    # bus-off error frame's own fault 5 (DriveId 0), cleared as soon as frames flow again
+    # no alarm but the 5 s repeat of the faults active before these frames (the "no data" since the
+    # last log, the jam's load that stays raised), and the bus-off error frame's own fault 5
+    # (DriveId 0), cleared as soon as frames flow again
     odd = alarms_of(run, b, a)
-    assert set(faults(a_ for a_ in odd if a_["DriveId"] != 0)) <= {NO_DATA}
+    assert set(faults(a_ for a_ in odd if a_["DriveId"] != 0)) <= fault_numbers(b["active"]) | {NO_DATA}
     assert [a_["Fault"] for a_ in odd if a_["DriveId"] == 0] in ([BUS, CLEARED], [BUS])
     assert transitions(lines_in(run, "d1", "odd_frames"), no_data=True) == []
     assert not any("ERROR" in x for x in lines_in(run, "d1", "odd_frames"))
@@ -582,9 +592,11 @@ def test_alarm_storm_on_a_tiny_txqueue(run):
     # out, or a newer state of its drive did instead (superseded)
     superseded = a["alarms"]["superseded"] - b["alarms"]["superseded"]
     assert sent + superseded >= len(moves)
-    # and the picture converged: each drive's last frame says its last transition
+    # and the picture converged: each drive's last frame says its last transition (but for the repeats
+    # of the faults active before the storm: the jam's load stays raised and is repeated every 5 s)
+    repeated = fault_numbers(b["active"]) - {NO_DATA}
     for node, drive_moves in ((1, x_moves), (STORM_NODE, w_moves)):
-        last = [x for x in storm_alarms if x["DriveId"] == node][-1]
+        last = [x for x in storm_alarms if x["DriveId"] == node and x["Fault"] not in repeated][-1]
         assert last["Fault"] == (NO_DATA if drive_moves[-1][0] == "RAISE" else CLEARED), (node, last, drive_moves)
     assert [m for m in moves if m[1] != "no_data"] == []
     assert {x["DriveId"] for x in storm_alarms} == {1, STORM_NODE}
