@@ -73,9 +73,8 @@ SENSOR_CONFIRM_SECONDS: Final = 1.0
 UNKNOWN_VARIANCE: Final = 1e12
 """The variance given to the changes of an equation whose fit has no level yet: far beyond any relative change."""
 
-# Components of the change vector
+# Components of the change vector: R, kE, the voltage offset U0 (the electrical estimate's), kM/J, kfr/J
 N_CHANGES: Final = 5
-X_R, X_KE, X_OFFSET, X_KM_J, X_KFR_J = 0, 1, 2, 3, 4
 
 # Hypotheses: a name (what moved, for the cause text) and a signature over the change vector
 RESISTANCE_CHANGE: Final = 0
@@ -212,13 +211,13 @@ class Isolation:
         el, me = self.electrical, self.mechanical
         x = self.changes
         cov = [[0.0] * N_CHANGES for _ in range(N_CHANGES)]
-        x[X_R], x[X_KE], x[X_OFFSET] = el.change(R_INDEX), el.change(KE_INDEX), el.change(OFFSET_INDEX)
-        x[X_KM_J], x[X_KFR_J] = me.change(KM_J_INDEX), me.change(KFR_J_INDEX)
         el_idx, me_idx = _ELECTRICAL_CHANGES, _MECHANICAL_CHANGES
         for a in range(3):
+            x[a] = el.change(el_idx[a])
             for b in range(3):
                 cov[a][b] = el.change_covariance(el_idx[a], el_idx[b])
         for a in range(2):
+            x[3 + a] = me.change(me_idx[a])
             for b in range(2):
                 cov[3 + a][3 + b] = me.change_covariance(me_idx[a], me_idx[b])
         # a change is measured from the drive's own level: an equation whose fit has none yet says nothing
@@ -236,6 +235,7 @@ class Isolation:
         for k in range(N_CHANGES):
             if not finite(x[k]):
                 known = False
+                break
         hypotheses = len(SIGNATURES)
         if not known:
             self.statistics = [math.nan] * hypotheses

@@ -300,21 +300,13 @@ class RecursiveLeastSquares:
         for i in range(n):
             if not finite(phi[i]):
                 return False
-        info = self.information
-        for i in range(n):
-            row = info[i]
-            weighted = weight * phi[i]
-            for j in range(n):
-                row[j] = lam * row[j] + weighted * phi[j]
-        self.excited = _least_scaled_eigenvalue_above(info, self.min_excitation, self._scale, self._lower)
-        held, held_vector = self.held_information, self.held_vector
+        _forget_and_add(self.information, phi, weight, lam)
+        self.excited = _least_scaled_eigenvalue_above(self.information, self.min_excitation, self._scale, self._lower)
         if not self.excited:
+            _forget_and_add(self.held_information, phi, weight, lam)
+            held_vector = self.held_vector
             for i in range(n):
-                row = held[i]
-                weighted = weight * phi[i]
-                for j in range(n):
-                    row[j] = lam * row[j] + weighted * phi[j]
-                held_vector[i] = lam * held_vector[i] + weighted * y
+                held_vector[i] = lam * held_vector[i] + weight * phi[i] * y
             self._held = True
             return False
         if self._held:
@@ -390,6 +382,16 @@ class RecursiveLeastSquares:
     def standard_errors(self) -> list[float]:
         """sqrt of P's diagonal: theta's standard errors when rows are weighted by their inverse variance."""
         return [math.sqrt(max(self.covariance[i][i], 0.0)) for i in range(self.n)]
+
+
+def _forget_and_add(matrix: list[list[float]], phi: list[float], weight: float, lam: float) -> None:
+    """``matrix`` = lam * ``matrix`` + weight * phi phi^T, in place: a row's information, the older forgotten."""
+    n = len(phi)
+    for i in range(n):
+        row = matrix[i]
+        weighted = weight * phi[i]
+        for j in range(n):
+            row[j] = lam * row[j] + weighted * phi[j]
 
 
 def _spd_inverse(matrix: list[list[float]]) -> list[list[float]] | None:
