@@ -135,8 +135,10 @@ def test_a_canopen_master_holds_the_daemons_active_faults_through_overlaps_repea
     with live_daemon(profiles, options, filtered=False, observers=[truth.observer]) as live:
         master = Master(live.channel)
         try:
-            # node 1 stalled 0.3-2.4 s, node 2 0.6-0.9 s (overlapping); a bus-off at 1.5 s while node 1 is raised
-            play(live, scenario(time.time() + LEAD, 3.2, {1: (0.3, 2.4), 2: (0.6, 0.9)}, bus_off_at=1.5))
+            # node 1 stalled 0.3-3.0 s, node 2 0.6-1.2 s (overlapping); a bus-off at 2.0 s while node 1 is raised;
+            # each change half a second or more from the next, so that a daemon a loaded machine delays by a
+            # few hundred ms still leaves them apart (the check below needs 2 * SETTLED between two)
+            play(live, scenario(time.time() + LEAD, 3.8, {1: (0.3, 3.0), 2: (0.6, 1.2)}, bus_off_at=2.0))
             time.sleep(0.3)
             until = time.time()
             live.stop()
