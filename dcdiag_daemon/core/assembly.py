@@ -40,11 +40,11 @@ from __future__ import annotations
 import math
 from math import isnan
 from collections.abc import Iterable, Sequence
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 from .sample import ROLES, Sample
 
-_CLOCK_STEPS = 256  # SYNC stamps the step clock averages: their jitter shrinks by about sqrt(2 * 256)
+_CLOCK_STEPS: Final = 256  # SYNC stamps the step clock averages: their jitter shrinks by about sqrt(2 * 256)
 _SLOT = {role: slot for slot, role in enumerate(ROLES)}
 
 
@@ -119,7 +119,9 @@ class StepAssembler:
                 wrap = self.sync_counter
                 advance = (counter - self._counter) % wrap
                 # that many steps, or whole turns of the counter more: the time that passed says how many
-                steps = advance + wrap * max(0, round((elapsed / step - advance) / wrap))
+                turns = (elapsed / step - advance) / wrap
+                # round() is a call through the interpreter, compiled (setup.py); within half a turn it is 0
+                steps = advance + (wrap * max(0, round(turns)) if not -0.5 <= turns <= 0.5 else 0)
                 if steps == 0:
                     return  # the same SYNC again (a log's duplicate): its step goes on
                 # off its schedule by more than the timeout: the clock starts afresh from this stamp
@@ -171,7 +173,9 @@ class StepAssembler:
             if self._emitted:
                 self.duplicates += len(slots)
                 return None
-            self.duplicates += (self._arrived & mask).bit_count()
+            repeated = self._arrived & mask
+            if repeated:  # int.bit_count is a method call through the interpreter, compiled: only where needed
+                self.duplicates += repeated.bit_count()
         elif isnan(self._opened):
             self._opened = timestamp
         elif timestamp - self._opened > self.tolerance:
@@ -180,7 +184,9 @@ class StepAssembler:
             self._arrived = 0
             self._opened = timestamp
         else:
-            self.duplicates += (self._arrived & mask).bit_count()
+            repeated = self._arrived & mask
+            if repeated:
+                self.duplicates += repeated.bit_count()
         store = self._values
         for slot, index in slots:
             store[slot] = values[index]
