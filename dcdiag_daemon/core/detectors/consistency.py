@@ -130,6 +130,20 @@ class _Rings:
         self.jumps: list[float] = [0.0] * size
 
 
+def _ring_sum(ring: list[float], start: int, stop: int) -> float:
+    """fsum of the entries start .. stop - 1 (from 0, at most the ring's size of them) of ``ring``, in slot k % size.
+
+    Taken as one or two slices of the ring: fsum is exactly rounded, so the order of the entries does not
+    matter, and slicing is C where a comprehension over k % size is a boxed int and a call per entry.
+    """
+    if stop <= start:
+        return 0.0
+    size = len(ring)
+    s = start % size
+    e = s + (stop - start)
+    return fsum(ring[s:e]) if e <= size else fsum(ring[s:] + ring[:e - size])
+
+
 class _Window:
     """The running sums of one window of three thirds of ``block`` entries each over ``rings``.
 
@@ -237,18 +251,16 @@ class _Window:
 
     def _resum(self, m: int) -> None:
         b, o, rings = self.block, self.origin, self.rings
-        size = rings.size
-        last = range(max(m - b + 1, o), m + 1)
-        first = range(max(m - self.entries + 1, o), max(m - 2 * b + 1, o))
-        window = range(max(m - self.entries + 1, o), m + 1)
-        self.last_residual = fsum([rings.residuals[k % size] for k in last])
-        self.last_integral = fsum([rings.integrals[k % size] for k in last])
-        self.last_square = fsum([rings.angle_squares[k % size] for k in last])
-        self.first_residual = fsum([rings.residuals[k % size] for k in first])
-        self.first_integral = fsum([rings.integrals[k % size] for k in first])
-        self.first_square = fsum([rings.angle_squares[k % size] for k in first])
-        self.speed_squares = fsum([rings.speed_squares[k % size] for k in window])
-        self.jumps = fsum([rings.jumps[k % size] for k in window])
+        last, end = max(m - b + 1, o), m + 1
+        first, first_end = max(m - self.entries + 1, o), max(m - 2 * b + 1, o)
+        self.last_residual = _ring_sum(rings.residuals, last, end)
+        self.last_integral = _ring_sum(rings.integrals, last, end)
+        self.last_square = _ring_sum(rings.angle_squares, last, end)
+        self.first_residual = _ring_sum(rings.residuals, first, first_end)
+        self.first_integral = _ring_sum(rings.integrals, first, first_end)
+        self.first_square = _ring_sum(rings.angle_squares, first, first_end)
+        self.speed_squares = _ring_sum(rings.speed_squares, first, end)
+        self.jumps = _ring_sum(rings.jumps, first, end)
         self._since_resum = 0
 
     def moving(self) -> bool:

@@ -99,8 +99,12 @@ class ResidualDetector(Detector):
     def _resum(self) -> None:
         ring, conditions, sums = self._ring, self._ring_conditions, self._condition_sums
         self._sum = fsum(ring[:self._count])
+        # the steps parted by condition in one pass, not one pass per condition
+        parts: list[list[float]] = [[] for _ in range(PLAN_CONDITIONS)]
+        for i in range(self._count):
+            parts[conditions[i]].append(ring[i])
         for c in range(PLAN_CONDITIONS):
-            sums[c] = fsum([ring[i] for i in range(self._count) if conditions[i] == c])
+            sums[c] = fsum(parts[c])
         self._since_resum = 0
 
     def _heaviest_condition(self) -> int:
