@@ -44,7 +44,6 @@ load leaves while the fast fit's kM/J, learnt only in ramps, catches up.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from math import sqrt
 from typing import Final
 
@@ -132,21 +131,23 @@ def _factor(matrix: list[list[float]]) -> tuple[list[list[float]], list[int]] | 
     return a, order
 
 
-def _solve(factored: tuple[list[list[float]], list[int]], vector: Sequence[float]) -> list[float]:
+def _solve(factored: tuple[list[list[float]], list[int]], vector: list[float]) -> list[float]:
     """matrix^-1 vector, ``factored`` being ``_factor(matrix)``: the same operations, in the same order, as
     eliminating the matrix with ``vector`` beside it, so the same result to the last bit."""
     a, order = factored
     n = len(order)
     y = [vector[i] for i in order]
     for col in range(n):
+        pivot = y[col]  # read once: the rows below do not change it
         for r in range(col + 1, n):
-            y[r] = y[r] - a[r][col] * y[col]
+            y[r] = y[r] - a[r][col] * pivot
     out = [0.0] * n
     for r in range(n - 1, -1, -1):
+        row = a[r]
         total = 0.0
         for c in range(r + 1, n):
-            total += a[r][c] * out[c]
-        out[r] = (y[r] - total) / a[r][r]
+            total += row[c] * out[c]
+        out[r] = (y[r] - total) / row[r]
     return out
 
 
