@@ -68,7 +68,7 @@ def test_ring_size_follows_the_profile_and_is_bounded():
 def test_ring_keeps_the_last_frames_in_order():
     ring = FrameRing(4)
     for k in range(10):
-        ring.append((float(k), k, b"", False, False))
+        ring.append(float(k), k, b"", False, False, k)
     assert [f[0] for f in ring.since(0)] == [6.0, 7.0, 8.0, 9.0]
     assert [f[0] for f in ring.since(8)] == [8.0, 9.0]
     assert [f[0] for f in ring.since(0, 7.0, 8.0)] == [7.0, 8.0]

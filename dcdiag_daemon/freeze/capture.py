@@ -62,28 +62,53 @@ def ring_capacity(step: float, per_step: int, span: float) -> int:
 
 
 class FrameRing:
-    """The last ``capacity`` frames, overwritten in place; ``count`` frames were appended in all."""
+    """The last ``capacity`` frames, overwritten in place; ``count`` frames were appended in all.
+
+    A frame's fields are kept in lists side by side, not as a tuple per frame: compiled, a tuple made per
+    frame was most of what keeping a frame cost (the garbage collector tracks each, walks it once and
+    untracks it, and frees it when overwritten: about 2,000 instructions a frame).  The tuples are made
+    for the frames a window takes (``since``).  ``serial`` numbers a frame for its capture: a frame kept in
+    several rings (SYNC, a frame id two drives share) is one frame in a window of the bus.
+    """
 
     def __init__(self, capacity: int):
         self.capacity = capacity
-        self._frames: list[Frame | None] = [None] * capacity
+        self._times: list[float] = [math.nan] * capacity
+        self._ids: list[int] = [0] * capacity
+        self._data: list[bytes | bytearray] = [b""] * capacity
+        self._extended: list[bool] = [False] * capacity
+        self._remote: list[bool] = [False] * capacity
+        self._serials: list[int] = [0] * capacity
         self._next = 0  # the slot of the next frame: count modulo capacity, kept without a division
         self.count = 0
 
-    def append(self, frame: Frame) -> None:
+    def append(self, timestamp: float, can_id: int, data: bytes | bytearray, is_extended: bool, is_remote: bool,
+               serial: int) -> None:
         slot = self._next
-        self._frames[slot] = frame
+        self._times[slot] = timestamp
+        self._ids[slot] = can_id
+        self._data[slot] = data
+        self._extended[slot] = is_extended
+        self._remote[slot] = is_remote
+        self._serials[slot] = serial
         self._next = slot + 1 if slot + 1 < self.capacity else 0
         self.count += 1
 
     def since(self, first: int, start: float = -math.inf, end: float = math.inf) -> list[Frame]:
         """Frames from the ``first``-th appended on (as far as the ring still holds them) timed in [start, end]."""
-        out: list[Frame] = []
-        frames, capacity = self._frames, self.capacity
+        return [frame for _, frame in self.numbered_since(first, start, end)]
+
+    def numbered_since(self, first: int, start: float = -math.inf,
+                       end: float = math.inf) -> list[tuple[int, Frame]]:
+        """``since``, each frame with its serial."""
+        out: list[tuple[int, Frame]] = []
+        times, capacity = self._times, self.capacity
         for n in range(max(first, self.count - capacity), self.count):
-            frame = frames[n % capacity]
-            if frame is not None and start <= frame[0] <= end:
-                out.append(frame)
+            slot = n % capacity
+            time = times[slot]
+            if start <= time <= end:
+                out.append((self._serials[slot], (time, self._ids[slot], self._data[slot], self._extended[slot],
+                                                  self._remote[slot])))
         return out
 
 
@@ -135,6 +160,7 @@ class FreezeCapture:
         if decoder.sync_drives:
             by_key[SYNC_KEY] = [self.rings[d] for d in decoder.sync_drives]
         self._by_key = by_key
+        self._serial = 0  # frames kept so far: each frame's serial in its rings
         self._open: list[Window] = []
 
     def on_frame(self, can_id: int, data: bytes | bytearray, timestamp: float, is_extended: bool = False,
@@ -147,14 +173,15 @@ class FreezeCapture:
         """``on_frame`` for a caller that has the frame's ``codec.route_key`` already (the pipeline)."""
         rings = self._by_key.get(key)
         if rings is not None:
-            frame = (timestamp, can_id, data, is_extended, is_remote)
+            serial = self._serial = self._serial + 1
             for ring in rings:
-                ring.append(frame)
+                ring.append(timestamp, can_id, data, is_extended, is_remote, serial)
 
     def keep_error(self, logged_id: int, data: bytes | bytearray, timestamp: float) -> None:
         """An error frame, kept for a window of the bus; ``logged_id`` its id as candump writes it (its
         classes and CAN_ERR_FLAG: an extended id)."""
-        self.errors.append((timestamp, logged_id, data, True, False))
+        serial = self._serial = self._serial + 1
+        self.errors.append(timestamp, logged_id, data, True, False, serial)
 
     def stepped(self, index: int, drive: object, time: float) -> None:
         """Drive ``index`` (``drive``, for ``snapshot``) judged its step at ``time``: a checkpoint, if one is due."""
@@ -206,7 +233,7 @@ class FreezeCapture:
         window = Window(key, BUS, raise_time - self.before, raise_time + self.after, 0)
         window.opened_counts = [ring.count for ring in rings]
         self._open.append(window)
-        return _merged([ring.since(0, window.start) for ring in rings])
+        return _merged([ring.numbered_since(0, window.start) for ring in rings])
 
     def _bus_rings(self) -> list[FrameRing]:
         return [*self.rings, self.errors]
@@ -215,7 +242,7 @@ class FreezeCapture:
         """The frames of ``window`` since it opened, to its end."""
         if window.drive != BUS:
             return self.rings[window.drive].since(window.opened_at, end=window.end)
-        return _merged([ring.since(count, end=window.end)
+        return _merged([ring.numbered_since(count, end=window.end)
                         for ring, count in zip(self._bus_rings(), window.opened_counts)])
 
     @property
@@ -264,14 +291,15 @@ def plain_items(values: Iterable[object]) -> int:
     return FLOAT_ITEMS if floats and not empty else PLAIN_ITEMS
 
 
-def _merged(parts: list[list[Frame]]) -> list[Frame]:
-    """The frames of several rings in time, each once (SYNC and a frame two drives share are in both rings)."""
+def _merged(parts: list[list[tuple[int, Frame]]]) -> list[Frame]:
+    """The frames of several rings (each with its serial) in time, each once (SYNC and a frame two drives
+    share are in both rings)."""
     seen: set[int] = set()
     out: list[Frame] = []
     for part in parts:
-        for frame in part:
-            if id(frame) not in seen:
-                seen.add(id(frame))
+        for serial, frame in part:
+            if serial not in seen:
+                seen.add(serial)
                 out.append(frame)
     out.sort(key=_time)  # stable: frames of one time keep their ring's order
     return out
