@@ -22,6 +22,7 @@ COMPILED = [
     "dcdiag_daemon/pipeline.py",
     "dcdiag_daemon/codec.py",
     "dcdiag_daemon/freeze/capture.py",
+    "dcdiag_daemon/freeze/state.py",
     "dcdiag_daemon/core/assembly.py",
     "dcdiag_daemon/core/criterion.py",
     "dcdiag_daemon/core/decision.py",

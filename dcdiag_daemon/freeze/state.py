@@ -200,7 +200,7 @@ class _Capture:
                 attrs[attribute] = self.value(item, f"{where}.{attribute}")
         return {"#": n, "object": name, "attrs": attrs}
 
-    def _items(self, values: list | deque, where: str) -> list:
+    def _items(self, values: list | deque, where: str) -> list | bytes:
         plain = plain_items(values)
         if plain == FLOAT_ITEMS and self.floats is not None:  # a ring of floats, most often
             self.floats.append(list(values))
@@ -214,7 +214,7 @@ def _plain(value: object) -> Any:
     """A subclass of a plain type (a Counter's int, say) as the plain type."""
     for kind in (bool, int, float, str):
         if isinstance(value, kind):
-            return kind(value)  # type: ignore[call-overload]
+            return kind(value)
     raise AssertionError(value)
 
 
