@@ -124,7 +124,9 @@ class Criterion:
         verdict = self.verdict(w_measured, w_planned, w_planned_before)
         if verdict is _EVALUATED:
             det_a = self.state_matrix.det(w_measured, w_planned)
-            return verdict, det_a**N_STATES * self.det_c
+            # math.pow of two floats, not **: compiled, it is C's pow(det_a, 3.0), where ** boxed both operands
+            # and called the interpreter's float power (which calls the same pow)
+            return verdict, math.pow(det_a, float(N_STATES)) * self.det_c
         if verdict is _STALLED:
             return verdict, _MINUS_INF
         return verdict, _NAN
