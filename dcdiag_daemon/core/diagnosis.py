@@ -124,11 +124,12 @@ class DriveDiagnosis:
         self.last_sample = sample
         judgements, debouncers = self.last_judgements, self.debouncers
         first_cause = self._first_cause
+        carried_over = len(self.carried_over) > 0  # asked once: compiled, a set's truth is a generic call
         for i, detector in enumerate(self.detectors):
             if i == first_cause and isolation is not None:
                 isolation.update(sample.time, self._symptom >= 0 and debouncers[self._symptom].active)
             judgement = judgements[i] = detector.judge(sample)
-            if self.carried_over and judgement.passed is not None:
+            if carried_over and judgement.passed is not None:
                 self.carried_over.discard(detector.kind)  # judged again: cleared in time, or confirmed now
             transition = debouncers[i].update(judgement)
             if transition is not None:  # a raise comes on a failing step: its value decided it
