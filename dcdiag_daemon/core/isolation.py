@@ -136,11 +136,15 @@ def _solve(factored: tuple[list[list[float]], list[int]], vector: list[float]) -
     eliminating the matrix with ``vector`` beside it, so the same result to the last bit."""
     a, order = factored
     n = len(order)
-    y = [vector[i] for i in order]
-    for col in range(n):
-        pivot = y[col]  # read once: the rows below do not change it
-        for r in range(col + 1, n):
-            y[r] = y[r] - a[r][col] * pivot
+    # Forward, a row at a time: row r takes its updates from the rows above in their order (col = 0, 1, ...),
+    # as eliminating column by column gives them, but in a local (compiled, a C double) and written once.
+    y = [0.0] * n
+    for r in range(n):
+        row = a[r]
+        value = vector[order[r]]
+        for col in range(r):
+            value = value - row[col] * y[col]
+        y[r] = value
     out = [0.0] * n
     for r in range(n - 1, -1, -1):
         row = a[r]
