@@ -215,16 +215,11 @@ class Isolation:
         # generator; the sums keep the order of sum(): the results are those of sum() and all() to the last bit.
         el, me = self.electrical, self.mechanical
         x = self.changes
-        cov = [[0.0] * N_CHANGES for _ in range(N_CHANGES)]
         el_idx, me_idx = _ELECTRICAL_CHANGES, _MECHANICAL_CHANGES
         for a in range(3):
             x[a] = el.change(el_idx[a])
-            for b in range(3):
-                cov[a][b] = el.change_covariance(el_idx[a], el_idx[b])
         for a in range(2):
             x[3 + a] = me.change(me_idx[a])
-            for b in range(2):
-                cov[3 + a][3 + b] = me.change_covariance(me_idx[a], me_idx[b])
         # a change is measured from the drive's own level: an equation whose fit has none yet says nothing
         # (its components unknown: the signatures are fitted to the other's), neither has one: nothing is judged
         self.load, self.load_sd = me.load_torque(el.fast.theta[KE_INDEX])
@@ -232,10 +227,6 @@ class Isolation:
         for k in range(N_CHANGES):
             if not (el_settled if k < 3 else me_settled):
                 x[k] = 0.0
-                for j in range(N_CHANGES):
-                    cov[k][j] = 0.0
-                    cov[j][k] = 0.0
-                cov[k][k] = UNKNOWN_VARIANCE
         known = el_settled or me_settled
         for k in range(N_CHANGES):
             if not finite(x[k]):
@@ -245,6 +236,21 @@ class Isolation:
         if not known:
             self.statistics = [math.nan] * hypotheses
             return
+        # the covariance only where something is judged: not before either fit has a level (the first seconds of
+        # excited motion, as in the pipeline benchmark, which feeds drives from their start)
+        cov = [[0.0] * N_CHANGES for _ in range(N_CHANGES)]
+        for a in range(3):
+            for b in range(3):
+                cov[a][b] = el.change_covariance(el_idx[a], el_idx[b])
+        for a in range(2):
+            for b in range(2):
+                cov[3 + a][3 + b] = me.change_covariance(me_idx[a], me_idx[b])
+        for k in range(N_CHANGES):
+            if not (el_settled if k < 3 else me_settled):
+                for j in range(N_CHANGES):
+                    cov[k][j] = 0.0
+                    cov[j][k] = 0.0
+                cov[k][k] = UNKNOWN_VARIANCE
         factored = _factor(cov)  # once: eight right-hand sides
         if factored is None:  # singular
             for h in range(hypotheses):
