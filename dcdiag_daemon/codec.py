@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Final
+from typing import Any, Final, cast
 
 import cantools
 
@@ -68,8 +68,9 @@ class Route:
 
     A precompiled route's ``unpack`` is a struct's ``unpack_from``, giving
     the raw fields in byte order, and ``scaling`` holds, per target, (its
-    field, scale, offset).  Otherwise ``unpack`` is cantools' decode, giving
-    the targets' values, and ``scaling`` is None.  ``checked`` is False where
+    field, scale, offset); ``integers`` says that every field is an integer.
+    Otherwise ``unpack`` is cantools' decode, giving the targets' values, and
+    ``scaling`` is None.  ``checked`` is False where
     no content of the right length can give a non-finite or out-of-range
     value (integer signals whose whole raw range scales into their DBC
     range): such a frame needs no check per value.
@@ -81,6 +82,7 @@ class Route:
     unpack: Callable[[Payload], Sequence[float]]
     scaling: tuple[tuple[int, float, float], ...] | None
     checked: bool
+    integers: bool
 
     @property
     def precompiled(self) -> bool:
@@ -111,8 +113,10 @@ def _byte_layout(signal: Any) -> tuple[int, str, str] | None:
     return None
 
 
-def _compile(message: Any, signals: list[Any]) -> tuple[Callable[[Payload], Sequence[float]], tuple | None, bool]:
-    """(unpack, scaling, checked) of a ``Route``: one struct for all ``signals`` when they allow it, else cantools."""
+def _compile(message: Any, signals: list[Any]) -> tuple[Callable[[Payload], Sequence[float]], tuple | None, bool,
+                                                        bool]:
+    """(unpack, scaling, checked, integers) of a ``Route``: one struct for all ``signals`` when they allow it, else
+    cantools."""
     found = [_byte_layout(s) for s in signals]
     layouts = [layout for layout in found if layout is not None]
     orders = {layout[2] for layout in layouts}
@@ -131,14 +135,15 @@ def _compile(message: Any, signals: list[Any]) -> tuple[Callable[[Payload], Sequ
                             for i, signal in enumerate(signals))
             checked = not all(_always_valid(layouts[i][1], signals[i], scale, offset)
                               for i, (_, scale, offset) in enumerate(scaling))
-            return unpacker.unpack_from, scaling, checked
+            integers = not any(code in _FLOAT_FORMATS.values() for _, code, _ in layouts)
+            return unpacker.unpack_from, scaling, checked, integers
     names = [s.name for s in signals]
 
     def unpack_cantools(data: Payload) -> list[float]:
         decoded = message.decode(data, decode_choices=False, scaling=True)
         return [float(decoded[n]) for n in names]
 
-    return unpack_cantools, None, True
+    return unpack_cantools, None, True, False
 
 
 def _always_valid(code: str, signal, scale: float, offset: float) -> bool:
@@ -231,6 +236,13 @@ class FrameDecoder:
         raw = route.unpack(data)
         if route.scaling is None:
             values = list(raw)
+        elif route.integers:
+            # read as ints: compiled, an int becomes a double in C, where read as a float (below) it goes
+            # through its __float__, a new float object per field; the same double either way
+            fields = cast("tuple[int, ...]", raw)
+            values = []
+            for field, scale, offset in route.scaling:
+                values.append(fields[field] * scale + offset)
         else:
             values = []
             for field, scale, offset in route.scaling:  # a loop: on CPython 3.11 cheaper than a comprehension
