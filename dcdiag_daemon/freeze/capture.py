@@ -31,7 +31,7 @@ keeps only the checkpoints a raise from now on may still choose: at most
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from typing import Final, Union
 
 from ..codec import SYNC_ID, FrameDecoder, route_key
@@ -266,29 +266,6 @@ class FreezeCapture:
         """Every open window, with the "after" frames it has so far (at a stop or a reload)."""
         done, self._open = self._open, []
         return [(w, self._after(w)) for w in done]
-
-
-NOT_PLAIN: Final = 0  # what ``plain_items`` says of items: some is none of the below
-PLAIN_ITEMS: Final = 1  # every one None or exactly a float, int, bool or str
-FLOAT_ITEMS: Final = 2  # every one exactly a float, and there is one at least
-
-
-def plain_items(values: Iterable[object]) -> int:
-    """What ``values`` holds: ``NOT_PLAIN``, ``PLAIN_ITEMS`` or ``FLOAT_ITEMS``; a ring of floats, most often,
-    which a checkpoint keeps as it is (freeze/state.py).  Here, compiled, since a checkpoint asks it of
-    every list of every drive every second: the measuring-system check's five rings of 10,000 floats took
-    2.1 of a checkpoint's 2.2 ms as ``frozenset.issuperset(map(type, ring))`` (0.05 ms a ring compiled)."""
-    floats = True
-    empty = True
-    for value in values:
-        empty = False
-        kind = type(value)
-        if kind is float:
-            continue
-        floats = False
-        if kind is not int and kind is not bool and kind is not str and value is not None:
-            return NOT_PLAIN
-    return FLOAT_ITEMS if floats and not empty else PLAIN_ITEMS
 
 
 def _merged(parts: list[list[tuple[int, Frame]]]) -> list[Frame]:

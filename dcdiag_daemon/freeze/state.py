@@ -45,10 +45,9 @@ import marshal
 import sys
 from collections import deque
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, Final
 
 from ..errors import DataError
-from .capture import FLOAT_ITEMS, plain_items
 
 PACKAGE = "dcdiag_daemon"
 _PLAIN = frozenset((bool, int, float, str))
@@ -61,6 +60,29 @@ class StateMismatch(DataError, ValueError):
 def profile_fingerprint(profile: object) -> str:
     """A digest of a profile, every field: a state applies only to a drive of the very same profile."""
     return hashlib.sha256(repr(profile).encode("utf-8")).hexdigest()[:16]
+
+
+NOT_PLAIN: Final = 0  # what ``plain_items`` says of items: some is none of the below
+PLAIN_ITEMS: Final = 1  # every one None or exactly a float, int, bool or str
+FLOAT_ITEMS: Final = 2  # every one exactly a float, and there is one at least
+
+
+def plain_items(values: Iterable[object]) -> int:
+    """What ``values`` holds: ``NOT_PLAIN``, ``PLAIN_ITEMS`` or ``FLOAT_ITEMS``; a ring of floats, most often,
+    which a checkpoint keeps as it is.  Compiled (setup.py), since a checkpoint asks it of
+    every list of every drive every second: the measuring-system check's five rings of 10,000 floats took
+    2.1 of a checkpoint's 2.2 ms as ``frozenset.issuperset(map(type, ring))`` (0.05 ms a ring compiled)."""
+    floats = True
+    empty = True
+    for value in values:
+        empty = False
+        kind = type(value)
+        if kind is float:
+            continue
+        floats = False
+        if kind is not int and kind is not bool and kind is not str and value is not None:
+            return NOT_PLAIN
+    return FLOAT_ITEMS if floats and not empty else PLAIN_ITEMS
 
 
 def capture(root: object) -> Any:
