@@ -124,7 +124,10 @@ def test_plan_conditions_of_a_run_are_the_detectors():
     planned = calibration_runs.run_trajectory(profile, 2.0).planned_speed(2000, profile.step)
     expected = [live.of(planned[max(k - 1, 0)], planned[k]) for k in range(planned.size)]
     assert judging.plan_conditions(live, planned).tolist() == expected
-    assert len(set(expected)) == 6  # the cnc cycle holds every motion in both bands
+    # the cnc cycle's first 2 s: dwell, ramp to 150 rad/s, cruise, ramp to the feed at 30, feed, ramp to 0,
+    # dwell: speeding up and slowing down through all six bands (octaves from 75 rad/s down to
+    # omega_min = 8, and at rest), steady at 150 (band 0), 30 (band 2) and at rest (band 5): 15 conditions
+    assert set(expected) == {1 << b for b in range(6, 18)} | {1 << 0, 1 << 2, 1 << 5}
 
 
 def test_debounce_by_hand_with_a_clear_shorter_than_the_window():

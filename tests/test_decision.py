@@ -34,11 +34,13 @@ def test_failures_that_leave_the_window_do_not_count():
 
 def test_clears_only_after_enough_good_steps_with_no_confirming_failure_among_them():
     d = Debouncer(DecisionSettings(window=3, raise_count=2, clear_count=3))
-    assert feed(d, [BAD, BAD]) == [None, Transition.RAISE]
-    # a failure that confirms the fault (the window holds two again) restarts the count
-    assert feed(d, [GOOD, BAD, GOOD, GOOD]) == [None] * 4
-    # a lone failure (one in the window) does not: GOOD GOOD, BAD, GOOD makes three
-    assert feed(d, [BAD, GOOD]) == [None, Transition.CLEAR]
+    assert feed(d, [BAD, BAD]) == [None, Transition.RAISE]  # held 2 steps, failed 2: a pass weighs 1
+    # a failure that confirms the fault (the window holds two again) restarts the count: held B B G B,
+    # 3 of 4 failed, each pass now weighs 3/4
+    assert feed(d, [GOOD, BAD, GOOD, GOOD]) == [None] * 4  # 1.5 of the 3 expected failures not seen
+    # a lone failure (one in the window) does not restart it: G G, B, G G G make five passes, 3.75 >= 3,
+    # and the fourth (3.0) clears
+    assert feed(d, [BAD, GOOD, GOOD]) == [None, None, Transition.CLEAR]
     assert not d.active
 
 
@@ -76,25 +78,33 @@ def test_a_clear_leaves_no_failures_behind_to_raise_again():
 
 
 def reference_transitions(decision, passes):
-    """The decision rule written out over the whole sequence of judged steps, by index.
+    """The decision rule written out over the whole sequence of judged steps (one condition), by index.
 
     Raise at step i when, counting only steps after the last clear, at least
     raise_count of the last window steps failed; a failure while raised at
-    which that holds again confirms the fault; clear when clear_count steps
-    after the raise and after the last confirming failure passed.
+    which that holds again confirms the fault.  The share f: the failures
+    after the last clear among the window's steps at the raise and the steps
+    after it up to the last confirming failure; clear when the passes after
+    that failure, each worth f, add up to clear_count.
     """
-    out, active, since, confirmed = [], False, 0, 0  # since: the first step that counts (after the last clear)
+    out, active, since, confirmed, raised = [], False, 0, 0, 0  # since: the first step that counts
     for i, passed in enumerate(passes):
         counted = passes[max(since, i - decision.window + 1): i + 1]
         holds = counted.count(False) >= decision.raise_count
         if not active:
             if holds:
                 out.append((i, Transition.RAISE))
-                active, confirmed = True, i
+                active, raised, confirmed = True, i, i
         else:
             if not passed and holds:
                 confirmed = i
-            if passes[confirmed + 1: i + 1].count(True) >= decision.clear_count:
+            held = range(max(raised - decision.window + 1, 0), confirmed + 1)
+            share = sum(1 for j in held if not passes[j] and j >= since) / len(held)
+            evidence = 0.0
+            for j in range(confirmed + 1, i + 1):
+                if passes[j]:
+                    evidence += share
+            if evidence >= decision.clear_count:
                 out.append((i, Transition.CLEAR))
                 active, since = False, i + 1
     return out
@@ -136,10 +146,36 @@ def test_a_fault_seen_in_ramps_clears_only_on_passing_ramps():
     assert feed(d, [bad_ramp, bad_ramp]) == [None, Transition.RAISE]
     # a cruise passes, a thousand steps long: no evidence, the fault stays; nor does it break a run of ramps
     assert feed(d, [good_cruise] * 1000) == [None] * 1000
-    # the next move fails again: two failures in the window confirm the fault, the count starts afresh
+    # the next move fails again: two failures in the window confirm the fault, the count starts afresh;
+    # the ramps' steps while it was held: F F, P P F F, 4 of 6 failed, a passing ramp now weighs 2/3
     assert feed(d, [good_ramp, good_ramp, bad_ramp, bad_ramp]) == [None] * 4
     assert feed(d, [good_ramp, good_cruise, good_ramp, good_cruise]) == [None] * 4
-    assert feed(d, [good_ramp]) == [Transition.CLEAR]  # the third passing ramp step after the confirming failure
+    assert feed(d, [good_ramp, good_ramp]) == [None, None]  # 4 ramps: 8/3 < 3 expected failures
+    assert feed(d, [good_ramp]) == [Transition.CLEAR]  # the fifth: 10/3
+
+
+def test_a_fault_seen_in_one_condition_stays_raised_through_passes_in_another_and_clears_where_it_shows():
+    # issue 12 item 5: a fault at the feed speed (FEED) that a rapid (RAPID) and the ramps between
+    # (RAMP) do not show; a window of 10, 5 to raise, 20 to clear
+    d = Debouncer(DecisionSettings(window=10, raise_count=5, clear_count=20))
+    FEED, RAPID = 4, 8
+    feed_fails, feed_passes = Judgement(False, 0.0, "", FEED), Judgement(True, 0.0, "", FEED)
+    move = [Judgement(True, 0.0, "", RAMP)] * 30 + [Judgement(True, 0.0, "", RAPID)] * 500 \
+        + [Judgement(True, 0.0, "", RAMP)] * 30
+    # at the feed the fault fails one step in two: F P F P ... for 100 steps
+    at_feed = [feed_fails, feed_passes] * 50
+    out = feed(d, at_feed)
+    assert out.index(Transition.RAISE) == 8 and out.count(Transition.RAISE) == 1  # the fifth failure
+    for _ in range(20):  # twenty cycles of a move and the feed, the fault still there: raised throughout
+        assert feed(d, move + at_feed) == [None] * (len(move) + len(at_feed))
+    assert d.active
+    # the moves' 560 passes a cycle weighed nothing.  The feed's share: its 21 x 100 steps but the last,
+    # a pass after the last confirming failure (the 50th of the 21st feed), held with the fault: 1050 of
+    # 2099 failed.  The fault gone, the feed passes, each worth 1050/2099: with that last pass, 20 expected
+    # failures take 40 passes, the 39th of the feed's now
+    assert feed(d, move) == [None] * len(move)
+    out = feed(d, [feed_passes] * 39)
+    assert out == [None] * 38 + [Transition.CLEAR]
 
 
 def test_a_failure_while_active_adds_its_condition_and_a_pass_of_condition_0_is_no_evidence():
@@ -159,11 +195,16 @@ def test_a_fault_carried_over_without_a_failure_clears_on_any_pass_but_one_of_co
 
 def test_the_plans_condition_by_hand():
     # Isermann's motor: kM I_max / J = 0.33 * 8 / 1.92e-3 = 1375 rad/s^2; 5 % of it over T = 1 ms is a
-    # change of 0.06875 rad/s per step; the band splits at 75 rad/s (half of the nominal 150)
+    # change of 0.06875 rad/s per step; the octaves of the nominal 150 rad/s down to omega_min = 8:
+    # from 75, 37.5, 18.75, 9.375 and 8 rad/s, and below 8 (at rest): six bands, eighteen bits
     c = PlanConditions(make_profile())
-    assert c.steady_change == 0.06875 and c.high_speed == 75.0
-    assert c.of(10.0, 10.06) == 1 << 0  # steady, low
-    assert c.of(80.0, 80.07) == 1 << 3  # speeding up, high
-    assert c.of(-80.0, -80.07) == 1 << 3  # |omega*| rises: speeding up backwards
-    assert c.of(10.0, 9.93) == 1 << 4  # slowing down, low
-    assert c.of(math.nan, 100.0) == 1 << 1  # a plan not known before: steady
+    assert c.steady_change == 0.06875 and c.edges == [75.0, 37.5, 18.75, 9.375, 8.0]
+    assert c.bands == 6 and c.count == 18
+    assert c.of(10.0, 10.06) == 1 << 3  # steady, 9.375 to 18.75
+    assert c.of(8.5, 8.5) == 1 << 4  # steady, 8 to 9.375
+    assert c.of(0.0, 0.0) == 1 << 5  # steady, at rest
+    assert c.of(80.0, 80.07) == 1 << 6  # speeding up, at or above 75
+    assert c.of(-80.0, -80.07) == 1 << 6  # |omega*| rises: speeding up backwards
+    assert c.of(10.0, 9.93) == 1 << (2 * 6 + 3)  # slowing down, 9.375 to 18.75
+    assert c.of(math.nan, 100.0) == 1 << 0  # a plan not known before: steady
+    assert c.of(0.0, math.nan) == 1 << 5  # a plan not known: steady, at rest

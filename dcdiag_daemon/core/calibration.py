@@ -14,8 +14,8 @@ working object".  ``calibrate`` does that for one profile:
 * every run is judged as the live daemon judges it (``core.judging``: the
   verdicts and eq. 19 values of ``evaluate_array`` with the
   previous step's plan, then the ``Debouncer``'s m-of-n raise and its
-  clear on n informative passes (the plan's conditions, ``plan_conditions``)
-  over the judged steps, ``debounce``);
+  clear on evidence in the plan's conditions (``plan_conditions``) over the
+  judged steps, ``debounce``);
 * gamma is put between the two: by default the largest gamma at which no
   serviceable run raises, less a margin; or the gamma that meets a target
   false-alarm rate over the serviceable runs (``core.gamma_placement``).

@@ -3,33 +3,51 @@
 A detector judges each step: passed, failed, or not judged (standstill,
 reversal, invalid input).  A ``Debouncer`` raises a fault when at least
 ``raise_count`` of the last ``window`` judged steps failed, and clears it only
-after ``clear_count`` *informative* passing steps with no *confirming*
-failure among them; a clear forgives the failures still in the window, so a
-new raise needs ``raise_count`` failing steps after it (with ``clear_count``
-below ``window`` they would otherwise raise the fault again at the next
-step).  Steps that are not judged change nothing: a fault raised before the
-drive came to rest stays raised until the drive shows, by moving, that it is
-well again.
+on evidence that it is gone (below); a clear forgives the failures still in
+the window, so a new raise needs ``raise_count`` failing steps after it (with
+``clear_count`` below ``window`` they would otherwise raise the fault again at
+the next step).  Steps that are not judged change nothing: a fault raised
+before the drive came to rest stays raised until the drive shows, by moving,
+that it is well again.
 
 A fault clears only on evidence that it is gone, gathered where it would
-show.  Each judgement names the operating condition of its step as a bit of
-an int (``condition``: the plan accelerating or steady, the speed band...;
-the detector says which).  The debouncer keeps the conditions of the
-failures that raised the fault and of those that confirm it while it is
-active, and a passing step counts toward the clear only where its condition
-is one of them.  An overload seen only while the drive speeds up fails each
-ramp and passes at cruise: the cruise's passes are no evidence, the fault
-stays raised across the moves and clears after ``clear_count`` passing steps
-of ramps.  A failure *confirms* the fault where the window then holds
-``raise_count`` failures (the rule that raised it); a lone failure, as a
-serviceable drive shows now and then (eq. 19 at the start of each ramp), is
-not evidence that the fault is still there and does not undo the evidence
-that it is gone: where informative steps are few (a ramp's), they would
-otherwise never add up.  A pass of condition 0 is evidence of nothing (a
-frozen reading agrees with anything that stands still); ``ANY_CONDITION`` (the
-default, every bit) counts for every fault.  A fault active without a
-failure seen (carried over a restart) counts every pass of a condition other
-than 0.
+show.  Each judgement names the operating condition of its step as one bit
+of an int (``condition``; the detector says which: for eq. 19, the residual,
+the limits and the cause kinds the plan's motion and speed octave,
+``PlanConditions``; for the measuring system the direction and quarter of the
+nominal speed the angle moved at).  What a pass in a condition proves
+depends on how the fault showed there while it was held: an overload that
+fails every step of the ramps' slowest octave proves itself gone by passing
+there, and a speed-gain fault that fails 1 step in 10 at the feed speed (the
+window still holding the ramp before it) proves nothing by passing at the
+feed, where it passes nine times in ten while it is there.  So the debouncer
+keeps, per condition c, the share f_c of the judged steps that failed while
+the fault was held (from the window that raised it up to the last failure
+that *confirmed* it), and weighs each pass after that failure by f_c: the
+evidence is the number of failures the fault, had it stayed, would have
+shown in those passes, and the fault clears when it reaches ``clear_count``
+with no confirming failure among them.  Under a fault still there, none of
+that many expected failures coming is as unlikely as ``clear_count`` passes
+in a row where it always fails; in a condition where the fault failed every
+step this is the plain count of ``clear_count`` passes, and a condition it
+never failed in (a cruise, for a fault of the ramps) is no evidence.  The
+bound: a fault that is gone clears after at most clear_count / f_c judged
+steps of the condition c where it showed most (200 steps where it failed
+every step); on a plan that never returns to a condition the fault failed
+in, it does not clear, as a fault seen only in ramps of a drive that stops
+ramping stays raised.
+
+A failure *confirms* the fault where the window then holds ``raise_count``
+failures (the rule that raised it); a lone failure, as a serviceable drive
+shows now and then (eq. 19 at the start of each ramp), is not evidence that
+the fault is still there and does not undo the evidence that it is gone;
+its share is counted in f_c at the next confirming failure, with the passes
+around it.  A pass of condition 0 is evidence of nothing (a frozen reading
+agrees with anything that stands still, a cause detector's step on which
+another cause is named); ``ANY_CONDITION`` (every bit, the default) is one
+condition of its own, that of a detector that tells none.  A fault active
+without a failure seen (carried over a restart) counts every pass of a
+condition other than 0 as one.
 """
 
 from __future__ import annotations
@@ -41,16 +59,18 @@ from typing import Final
 from .profile import DecisionSettings, DriveProfile
 
 ANY_CONDITION: Final = -1
-"""Every bit set: a judgement whose detector tells no condition is evidence for any fault's clear."""
+"""Every bit set: the condition of a judgement whose detector tells none; one condition of its own."""
+CONDITION_BITS: Final = 62
+"""Bits a condition may use (0 to 61): an int of them stays a machine word where compiled (setup.py)."""
+_ANY_CLASS: Final = CONDITION_BITS  # where the debouncer counts the judgements of ANY_CONDITION
+_CLASSES: Final = CONDITION_BITS + 1
 
 STEADY_SHARE: Final = 0.05
 """The plan counts as steady while it changes by less than this share of the nominal motor's
 current-limited acceleration kM*I_max/J: the torque it asks for acceleration is then within the
 share of the stall torque that friction and load take anyway."""
-HIGH_SPEED_SHARE: Final = 0.5
-"""The plan's speed band splits at this share of the nominal speed."""
-PLAN_CONDITIONS: Final = 6
-"""Bits ``PlanConditions`` uses: three motions times two speed bands."""
+MOTIONS: Final = 3
+"""The plan's motions ``PlanConditions`` tells apart: steady, speeding up, slowing down."""
 
 
 class FaultKind(IntEnum):
@@ -102,27 +122,50 @@ class Judgement:
 
 
 class PlanConditions:
-    """A step's operating condition from the drive's plan: one bit of six.
+    """A step's operating condition from the drive's plan: its motion and its speed octave, one bit.
 
-    Bit ``2 * motion + band``: motion 0 steady, 1 speeding up (|omega*| rising),
-    2 slowing down; with ``speed_bands``, band 1 where |omega*(k+1)| >=
-    HIGH_SPEED_SHARE * the nominal speed, 0 below (without, always 0).  What
-    the plan asks decides what a step can show of the drive: the torque of an
-    acceleration (an overload, a larger inertia, a drive that lags) shows only
-    while the plan speeds up, and a speed limit only at speed.  The same
-    numbers are what ``core.judging`` gives whole runs.
+    Motion 0 steady, 1 speeding up (|omega*| rising), 2 slowing down.  The
+    speed band of |omega*(k+1)|: band 0 at or above half the nominal speed,
+    band b an octave below band b - 1 (nominal / 2^(b+1) to nominal / 2^b),
+    down to omega_min; the last band below omega_min (the plan at rest).  The
+    bit is ``motion * bands + band``.  What the plan asks decides what a step
+    can show of the drive: the torque of an acceleration (an overload, a
+    larger inertia, a drive that lags) shows only while the plan changes, a
+    speed limit only at speed, an offset of a reading at rest.  And how much
+    a fault shows depends on the speed as a power of it: a reading's gain
+    fault errs in proportion to the speed, a constant deviation (an offset, a
+    lag of the drive) weighs in eq. 19's ratio omega*/omega^ and against the
+    model's tolerances in inverse proportion to it, the state estimator's
+    uncertainty grows with it; within an octave such a visibility changes by
+    at most a factor of 2 to the power, across the range of a cnc cycle by
+    hundreds.  A pass at cruise is no evidence against a deviation seen at a
+    feed a fifth as fast.  The same numbers are what ``core.judging`` gives
+    whole runs.
     """
 
-    def __init__(self, profile: DriveProfile, speed_bands: bool = True):
+    def __init__(self, profile: DriveProfile):
         m = profile.motor
         self.steady_change = STEADY_SHARE * m.kM * profile.limits.current / m.J * profile.step
         """The change of |omega*| per step below which the plan is steady (rad/s)."""
-        self.high_speed = HIGH_SPEED_SHARE * profile.nominal_speed if speed_bands else math.inf
+        edges = []
+        edge = 0.5 * profile.nominal_speed
+        while edge > profile.omega_min:
+            edges.append(edge)
+            edge *= 0.5
+        edges.append(profile.omega_min)
+        self.edges: list[float] = edges
+        """The bands' lower edges (rad/s), falling: band b holds edges[b] <= |omega*| < edges[b - 1]."""
+        self.bands = len(edges) + 1
+        self.count = MOTIONS * self.bands
+        """Bits the conditions use: 0 to count - 1."""
+        if self.count > CONDITION_BITS:
+            raise ValueError(f"{self.bands} speed bands from the nominal speed {profile.nominal_speed} to "
+                             f"omega_min {profile.omega_min}: more conditions than {CONDITION_BITS} bits")
 
     def index(self, planned_before: float, planned: float) -> int:
-        """The condition's bit number (0 to PLAN_CONDITIONS - 1) of a step planned omega*(k) -> omega*(k+1).
+        """The condition's bit number (0 to count - 1) of a step planned omega*(k) -> omega*(k+1).
 
-        A plan not known (nan) counts as steady, below the band.
+        A plan not known (nan) counts as steady, at rest.
         """
         change = abs(planned) - abs(planned_before)
         motion = 0
@@ -130,19 +173,36 @@ class PlanConditions:
             motion = 1
         elif change <= -self.steady_change:
             motion = 2
-        band = 1 if abs(planned) >= self.high_speed else 0
-        return 2 * motion + band
+        speed = abs(planned)
+        band = 0
+        for edge in self.edges:
+            if speed >= edge:
+                break
+            band += 1
+        return motion * self.bands + band
 
     def of(self, planned_before: float, planned: float) -> int:
         """The condition (its bit) of a step planned omega*(k) -> omega*(k+1)."""
         return 1 << self.index(planned_before, planned)
 
 
+def condition_class(condition: int) -> int:
+    """Where the debouncer counts a judgement of ``condition``: its bit's number, ``_ANY_CLASS`` for
+    ANY_CONDITION (or any int of several bits), -1 for 0 (evidence of nothing)."""
+    if condition == 0:
+        return -1
+    if condition < 0 or condition & (condition - 1):
+        return _ANY_CLASS
+    return condition.bit_length() - 1
+
+
 class Debouncer:
-    """m-of-n raise, n-informative-passes clear; keeps the window's minimum value (eq. 19's min).
+    """m-of-n raise, clear on ``clear_count`` expected failures not seen; keeps the window's minimum value
+    (eq. 19's min).
 
     The window is a ring of the last ``window`` judged steps (failed, value,
-    condition), overwritten in place: nothing is allocated per step.
+    condition), overwritten in place; the per-condition counts are lists of
+    fixed size: nothing is allocated per step.
     """
 
     def __init__(self, settings: DecisionSettings):
@@ -154,35 +214,70 @@ class Debouncer:
         self._failed: list[bool] = [False] * self._size
         self._values: list[float] = [math.nan] * self._size
         self._conditions: list[int] = [0] * self._size
-        self._failed_conditions = 0  # while active: the conditions its failures showed in; 0 none seen
         self._next = 0  # the ring's slot for the next judged step: the oldest once the ring is full
         self._filled = 0
         self._failures = 0
-        self._evidence = 0  # while active: informative passes since the last confirming failure
+        # while active, per condition class: judged steps and failures while the fault was held (from the raise
+        # window to the last confirming failure), and those since that failure, not yet counted in them
+        self._held: list[int] = [0] * _CLASSES
+        self._shown: list[int] = [0] * _CLASSES
+        self._recent: list[int] = [0] * _CLASSES
+        self._recent_failed: list[int] = [0] * _CLASSES
+        self._recent_classes: list[int] = []  # the classes with a step since the last confirming failure
+        self._held_steps = 0  # the judged steps counted in _held, of every class
+        self._evidence = 0.0  # while active: the failures expected, and not seen, since the last confirming one
 
     def reset(self) -> None:
-        """Forget the window (after a gap); an active fault stays active, with the conditions it failed in."""
-        self._next = self._filled = self._failures = self._evidence = 0
+        """Forget the window (after a gap); an active fault stays active, with what it showed where and the
+        evidence gathered that it is gone: a gap is neither."""
+        self._next = self._filled = self._failures = 0
 
     def _forgive(self) -> None:
-        """Mark the window's failures passed: they were judged with the fault they raised."""
+        """Mark the window's failures passed, and forget the fault's counts: the fault they showed is gone."""
         failed = self._failed
         for i in range(self._size):
             failed[i] = False
         self._failures = 0
+        held, shown, recent, recent_failed = self._held, self._shown, self._recent, self._recent_failed
+        for c in range(_CLASSES):
+            held[c] = shown[c] = recent[c] = recent_failed[c] = 0
+        self._recent_classes.clear()
+        self._held_steps = 0
+        self._evidence = 0.0
 
-    def _window_failed_conditions(self) -> int:
-        """The conditions of the window's failures, OR-ed."""
-        known = 0
-        for i in range(self._filled):
-            if self._failed[i]:
-                known |= self._conditions[i]
-        return known
+    def _count_recent(self) -> None:
+        """Count the steps since the last confirming failure as judged while the fault was held."""
+        held, shown, recent, recent_failed = self._held, self._shown, self._recent, self._recent_failed
+        for c in self._recent_classes:
+            self._held_steps += recent[c]
+            held[c] += recent[c]
+            shown[c] += recent_failed[c]
+            recent[c] = recent_failed[c] = 0
+        self._recent_classes.clear()
+        self._evidence = 0.0
 
-    def informative(self, condition: int) -> bool:
-        """Whether a pass of ``condition`` is evidence that the active fault is gone."""
-        known = self._failed_conditions
-        return (condition & known) != 0 if known else condition != 0
+    def _note(self, condition: int, failed: bool) -> None:
+        """A judged step while active, in the counts of the steps since the last confirming failure."""
+        c = condition_class(condition)
+        if c < 0:
+            return
+        if self._recent[c] == 0:
+            self._recent_classes.append(c)
+        self._recent[c] += 1
+        if failed:
+            self._recent_failed[c] += 1
+
+    def weight(self, condition: int) -> float:
+        """What a pass of ``condition`` is worth as evidence that the active fault is gone: the share of
+        the judged steps of its condition that failed while the fault was held (0 where none was judged);
+        a fault held without a failure seen (carried over) counts any pass but one of condition 0 as 1."""
+        c = condition_class(condition)
+        if c < 0:
+            return 0.0
+        held = self._held[c]
+        if held:
+            return self._shown[c] / held
+        return 0.0 if self._held_steps else 1.0
 
     @property
     def window_minimum(self) -> float:
@@ -206,21 +301,23 @@ class Debouncer:
         self._conditions[slot] = condition
         self._next = slot + 1 if slot + 1 < self._size else 0
         if passed:
-            if self.active and self.informative(condition):  # a pass where the fault could not show is no evidence
-                self._evidence += 1
+            if self.active:
+                self._evidence += self.weight(condition)  # before its own step counts in the shares
+                self._note(condition, False)
         else:
             self._failures += 1
+            if self.active:
+                self._note(condition, True)
             if self._failures >= self._raise_count:  # the raise rule holds: the fault is there
                 if not self.active:
                     self.active = True
-                    self._evidence = 0
-                    self._failed_conditions = self._window_failed_conditions()
+                    for i in range(self._filled):  # the window that raised it: judged with the fault
+                        self._note(self._conditions[i], self._failed[i])
+                    self._count_recent()
                     return Transition.RAISE
-                self._evidence = 0
-                self._failed_conditions |= condition
+                self._count_recent()
         if self.active and self._evidence >= self._clear_count:
             self.active = False
-            self._failed_conditions = 0
             self._forgive()
             return Transition.CLEAR
         return None

@@ -4,10 +4,10 @@ The live path judges one step at a time (``Criterion.evaluate`` and the
 ``Debouncer`` of ``core.decision``); calibration judges thousands of runs of
 thousands of steps, so it does the same on arrays: the eq. 19 verdicts of
 ``core.criterion_arrays.evaluate_array``, the plan's condition of each step
-(``plan_conditions``, as ``PlanConditions`` gives it), the m-of-n raise and
-n-informative-in-a-row clear over the judged steps (``debounce``), and the
-search for c_run, the least gamma at which a run raises
-(``window_threshold``).  ``tests/test_calibration.py`` checks these against
+(``plan_conditions``, as ``PlanConditions`` gives it), the raises and clears
+over the judged steps (``debounce``: the ``Debouncer`` itself from the
+first raise on, the steps before it on arrays), and the search for c_run,
+the least gamma at which a run raises (``window_threshold``).  ``tests/test_calibration.py`` checks these against
 the step-by-step objects.
 """
 
@@ -19,7 +19,7 @@ import numpy as np
 
 from .criterion import Criterion, Verdict
 from .criterion_arrays import evaluate_array, previous_plan
-from .decision import ANY_CONDITION, PlanConditions
+from .decision import ANY_CONDITION, Debouncer, Judgement, PlanConditions, Transition
 from .profile import DecisionSettings
 
 
@@ -41,8 +41,9 @@ def plan_conditions(conditions: PlanConditions, planned: np.ndarray) -> np.ndarr
     planned = np.asarray(planned, dtype=float)
     change = np.abs(planned) - np.abs(previous_plan(planned))
     motion = np.where(change >= conditions.steady_change, 1, np.where(change <= -conditions.steady_change, 2, 0))
-    band = (np.abs(planned) >= conditions.high_speed).astype(np.int64)
-    return np.left_shift(1, 2 * motion + band).astype(np.int64)
+    # the edges |omega*| is not at or above: the band's number (nan: all of them, at rest, as the live loop has it)
+    band = (~(np.abs(planned)[:, None] >= np.asarray(conditions.edges)[None, :])).sum(axis=1)
+    return np.left_shift(1, motion * conditions.bands + band).astype(np.int64)
 
 
 def window_counts(below: np.ndarray, window: int) -> np.ndarray:
@@ -94,48 +95,28 @@ def debounce(failed: np.ndarray, settings: DecisionSettings,
              conditions: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(raise positions, clear positions) of the ``Debouncer`` over consecutive judged steps.
 
-    Raise at the first position where at least raise_count of the last
-    window judged steps failed, counting only steps after the last clear
-    (a clear forgives the window's failures), the fault inactive.  A failure
-    while active where the window again holds raise_count failures confirms
-    the fault.  Clear at the first position that ends clear_count
-    informative passes counted after the raise and after the last
-    confirming failure.  A pass is informative where its condition shares a
-    bit with those of the raise window's failures and of the confirming
-    failures before it (``conditions``, one int per step; None: every step
-    ``ANY_CONDITION``).  Exactly ``Debouncer.update`` without resets.
+    ``conditions`` holds each step's condition (None: every step
+    ``ANY_CONDITION``).  Up to the first raise nothing but the window's
+    count of failures matters, found on arrays; from the window before it
+    on, the steps go through a ``Debouncer``: the clear rule (the share of
+    each condition's steps that failed while the fault was held) is its,
+    not a copy of it.
     """
     failed = np.asarray(failed, dtype=bool)
     n = failed.size
-    condition = np.full(n, ANY_CONDITION, dtype=np.int64) if conditions is None else np.asarray(conditions,
-                                                                                               dtype=np.int64)
-    raises, clears = [], []
-    position = 0
-    while position < n:
-        # the window's counts from this position on: a count of 0 for the steps before it
-        counts = window_counts(failed[position:], settings.window)
-        hits = np.flatnonzero(counts >= settings.raise_count)
-        if hits.size == 0:
-            break
-        raised = position + int(hits[0])
-        raises.append(raised)
-        first = max(position, raised - settings.window + 1)
-        at_raise = np.bitwise_or.reduce(np.where(failed[first:raised + 1], condition[first:raised + 1], 0))
-        active = slice(raised, n)
-        confirming = failed[active] & (counts[raised - position:] >= settings.raise_count)
-        shown = np.where(confirming, condition[active], 0)
-        shown[0] = at_raise
-        known = np.bitwise_or.accumulate(shown)  # the conditions known at each step from the raise on
-        cond = condition[active]
-        informative = ~failed[active] & np.where(known != 0, (cond & known) != 0, cond != 0)
-        counted = np.cumsum(informative)
-        last_confirmed = np.maximum.accumulate(np.where(confirming, np.arange(n - raised), 0))
-        hits = np.flatnonzero(counted - counted[last_confirmed] >= settings.clear_count)
-        if hits.size == 0:
-            break
-        cleared = raised + int(hits[0])
-        clears.append(cleared)
-        position = cleared + 1
+    hits = np.flatnonzero(window_counts(failed, settings.window) >= settings.raise_count)
+    raises: list[int] = []
+    clears: list[int] = []
+    if hits.size:
+        condition = [ANY_CONDITION] * n if conditions is None else np.asarray(conditions, dtype=np.int64).tolist()
+        passed = (~failed).tolist()
+        debouncer = Debouncer(settings)
+        for i in range(max(int(hits[0]) - settings.window + 1, 0), n):  # the ring as it is at the first raise
+            transition = debouncer.update(Judgement(passed[i], 0.0, "", condition[i]))
+            if transition is Transition.RAISE:
+                raises.append(i)
+            elif transition is Transition.CLEAR:
+                clears.append(i)
     return np.array(raises, dtype=np.int64), np.array(clears, dtype=np.int64)
 
 

@@ -54,10 +54,12 @@ class DecisionSettings:
     """Debounce and hysteresis of a decision, counted in judged steps.
 
     A fault is raised when at least ``raise_count`` of the last ``window``
-    judged steps fail, and cleared after ``clear_count`` informative judged
-    steps pass with no failure among them that meets the raise rule again
-    (``core.decision``; steps that are not judged, e.g. at rest, count for
-    neither).
+    judged steps fail, and cleared once the judged steps that pass, with no
+    failure among them that meets the raise rule again, add up to
+    ``clear_count`` failures the fault would have shown in them (each pass
+    weighs the share of its condition's steps that failed while the fault
+    was held: ``core.decision``; steps that are not judged, e.g. at rest,
+    count for neither).
     This replaces eq. 19's min_k > gamma, which one noisy step would fail.
     The value reported with a raise is that of the step that completed the
     count (``FaultEvent.value``), not a minimum over the window.

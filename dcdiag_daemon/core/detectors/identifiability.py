@@ -1,11 +1,15 @@
 """Eq. 19 as a detector: det(A~_k)^n * det C > gamma for each judged step.
 
-Each judgement carries the plan's condition (``eq19_conditions``): eq. 19 sees
-a drive that does not follow its plan, and what the plan asked (to speed up,
-to hold, to slow down) is where a failure showed and where a pass is
-evidence that the fault is gone.  Not the speed band: eq. 19 reads the
-ratio omega*/omega, and a drive that holds its plan at one speed after a
-jam or a dropout at another has shown that it follows again.
+Each judgement carries the plan's condition (``eq19_conditions``: its motion
+and speed octave): eq. 19 sees a drive that does not follow its plan, and
+what the plan asked (to speed up, to hold, to slow down, and how fast) is
+where a failure showed and where a pass is evidence that the fault is gone.
+The speed octave too: eq. 19 reads the ratio omega*(k+1)/omega^(k), in which
+a deviation of the drive from its plan (a lag under an overload, an offset
+of the speed reading) weighs in inverse proportion to the speed: a speed
+offset fails half the ramps' steps below a quarter of the nominal speed and
+few above half of it, and those few passes above are no evidence that it is
+gone.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ _JUDGED: Final = tuple(v.judged for v in Verdict)
 
 def eq19_conditions(profile: DriveProfile) -> PlanConditions:
     """The plan's conditions eq. 19's judgements carry (``core.judging`` gives whole runs the same)."""
-    return PlanConditions(profile, speed_bands=False)
+    return PlanConditions(profile)
 
 
 class IdentifiabilityDetector(Detector):

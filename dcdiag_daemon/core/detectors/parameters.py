@@ -4,7 +4,16 @@ Judged only on a step that brought evidence (an estimate learnt in excited
 motion, or the measuring-system symptom was judged); not judged otherwise
 ("not excited"), so a cause seen in motion stays raised through a cruise or
 a dwell and clears only after enough evidence shows it gone.  A step with
-evidence fails for the named kind and passes for every other.  The value
+evidence fails for the named kind and passes for every other.  Each
+judgement carries the plan's condition (``PlanConditions``): an overload is
+a load beyond what the drive may carry, and the load is the operation's
+(a cutting force at the feed): the estimate within the allowed load at a
+rapid without it is no evidence that the overload of the feed is gone.  A
+pass is evidence only where the isolation names no cause: the estimates
+are back at the drive's level.  Where it names another cause the estimates
+still moved (its revision of a first guess, the speed and the angle told
+apart step by step by the innovations): a pass of condition 0, no evidence
+either way for this kind.  The value
 is the named change (docs/signatures.md: a relative change, 0.23 for +23 %;
 a current offset in A; a load in N*m); ``cause()`` says it in words with
 its uncertainty.
@@ -15,8 +24,9 @@ from __future__ import annotations
 import math
 from typing import Final
 
-from ..decision import FaultKind, Judgement
+from ..decision import FaultKind, Judgement, PlanConditions
 from ..isolation import Isolation
+from ..profile import DriveProfile
 from ..sample import Sample
 from . import Detector
 
@@ -26,19 +36,29 @@ NO_EVIDENCE: Final = Judgement(None, math.nan, "not excited")
 class CauseDetector(Detector):
     """Judges whether ``isolation`` names this detector's kind; the diagnosis updates it before."""
 
-    def __init__(self, isolation: Isolation):
+    def __init__(self, profile: DriveProfile, isolation: Isolation):
         self._isolation = isolation
+        self._conditions = PlanConditions(profile)
+        self._planned_before = math.nan  # omega*(k), from the step before; nan after a gap
 
     def judge(self, sample: Sample) -> Judgement:
+        planned, before = sample.planned_speed, self._planned_before
+        self._planned_before = planned
         iso = self._isolation
         if not iso.fresh:
             return NO_EVIDENCE
-        if iso.named == self.kind:
-            return Judgement(False, iso.size, "")
-        return Judgement(True, math.nan, "")
+        named = iso.named
+        if named is not None and named != self.kind:
+            return Judgement(True, math.nan, "another cause", 0)
+        condition = self._conditions.of(planned if math.isnan(before) else before, planned)
+        if named == self.kind:
+            return Judgement(False, iso.size, "", condition)
+        return Judgement(True, math.nan, "", condition)
 
     def reset(self) -> None:
-        """The estimates restart their windows after a gap; what they learnt stays."""
+        """The estimates restart their windows after a gap; what they learnt stays; the plan's step before
+        is not known."""
+        self._planned_before = math.nan
 
     def cause(self) -> str:
         return self._isolation.cause()

@@ -13,13 +13,17 @@ from the example drives.  The value reported is the sum over the threshold
 offset, a stuck or dropped reading) and a drive that leaves it (a jam, a
 parameter far outside the bands); it does not say which.
 
-Each judgement carries a plan condition (``PlanConditions``, the plan's
-motion, not its speed band, as eq. 19's): the one whose steps carry the
+Each judgement carries a plan condition (``PlanConditions``: the plan's
+motion and speed octave, as eq. 19's): the one whose steps carry the
 largest share of the window's sum.  A mismatch seen only
 while the drive accelerates (an overload, a larger inertia) fails the
 windows of the ramps, and those that reach 50 steps into the cruise after
 them are still the ramp's failures; a window of cruise that fits the model
-is no evidence that the mismatch of the ramps is gone.
+is no evidence that the mismatch of the ramps is gone.  Nor is a window at
+another speed: a reading's gain fault errs in proportion to what it reads
+(a speed gain fails every window at cruise and passes nine in ten at a feed
+a fifth as fast), an offset shows at rest, where the reading should be 0,
+and drowns in the model's tolerances at speed.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import math
 from math import fsum, sqrt
 from typing import Final
 
-from ..decision import PLAN_CONDITIONS, FaultKind, Judgement, PlanConditions
+from ..decision import FaultKind, Judgement, PlanConditions
 from ..estimator import StateEstimator
 from ..profile import DriveProfile
 from ..sample import Sample, finite
@@ -55,9 +59,10 @@ class ResidualDetector(Detector):
         self._estimator = estimator
         self._inverse_threshold = 1.0 / chi_square_quantile(CHANNELS * WINDOW, FALSE_ALARM_SIGMAS)
         self._ring: list[float] = [0.0] * WINDOW
-        self._conditions = PlanConditions(profile, speed_bands=False)
+        self._conditions = PlanConditions(profile)
+        self._condition_count = self._conditions.count
         self._ring_conditions: list[int] = [0] * WINDOW  # each step's plan condition (bit number)
-        self._condition_sums: list[float] = [0.0] * PLAN_CONDITIONS  # the window's sum, by plan condition
+        self._condition_sums: list[float] = [0.0] * self._condition_count  # the window's sum, by plan condition
         self.reset()
 
     def reset(self) -> None:
@@ -65,7 +70,7 @@ class ResidualDetector(Detector):
         self._sum = 0.0
         self._planned_before = math.nan  # omega*(k), from the step before
         sums = self._condition_sums
-        for c in range(PLAN_CONDITIONS):
+        for c in range(self._condition_count):
             sums[c] = 0.0
 
     def judge(self, sample: Sample) -> Judgement:
@@ -100,10 +105,10 @@ class ResidualDetector(Detector):
         ring, conditions, sums = self._ring, self._ring_conditions, self._condition_sums
         self._sum = fsum(ring[:self._count])
         # the steps parted by condition in one pass, not one pass per condition
-        parts: list[list[float]] = [[] for _ in range(PLAN_CONDITIONS)]
+        parts: list[list[float]] = [[] for _ in range(self._condition_count)]
         for i in range(self._count):
             parts[conditions[i]].append(ring[i])
-        for c in range(PLAN_CONDITIONS):
+        for c in range(self._condition_count):
             sums[c] = fsum(parts[c])
         self._since_resum = 0
 
@@ -111,7 +116,7 @@ class ResidualDetector(Detector):
         """The plan condition whose steps carry the largest share of the window's sum."""
         sums = self._condition_sums
         best = 0
-        for c in range(1, PLAN_CONDITIONS):
+        for c in range(1, self._condition_count):
             if sums[c] > sums[best]:
                 best = c
         return best
