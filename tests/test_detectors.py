@@ -92,3 +92,24 @@ def test_a_pass_on_a_frozen_reading_is_evidence_of_nothing():
     live = [Sample(k * T, 1.0, 100.0 + (0.1 if k % 2 else -0.1), 100.0 * k * T, 100.0, math.nan) for k in range(SHORT)]
     judgement = judge_all(ConsistencyDetector(make_profile()), live)[-1]
     assert judgement.passed and judgement.condition == 1 << 2  # 100 rad/s: the third quarter of the nominal 150
+
+
+def test_a_cause_kinds_pass_is_evidence_only_where_the_isolation_names_no_cause():
+    from dcdiag_daemon.core.detectors.parameters import PositionSensorDetector, SpeedSensorDetector
+    from dcdiag_daemon.core.diagnosis import DriveDiagnosis
+
+    profile = make_profile()
+    isolation = DriveDiagnosis(profile, 0.0).isolation
+    speed, angle = SpeedSensorDetector(profile, isolation), PositionSensorDetector(profile, isolation)
+    isolation.fresh, isolation.named, isolation.size = True, FaultKind.SPEED_SENSOR, 0.05
+    steady_cruise = Sample(0.0, 1.0, 100.0, 0.0, 100.0, 30.0)  # 100 rad/s: steady, the octave from 75 (bit 0)
+    for detector in (speed, angle):
+        detector.judge(steady_cruise)
+    j_speed, j_angle = speed.judge(steady_cruise), angle.judge(steady_cruise)
+    assert not j_speed.passed and j_speed.condition == 1 << 0
+    # the speed reading named: the estimates moved, no evidence that the angle is well, nor that it is not
+    assert j_angle.passed and j_angle.condition == 0
+    isolation.named = None  # the estimates back at the drive's level: evidence for every cause kind
+    assert angle.judge(steady_cruise).condition == 1 << 0
+    isolation.fresh = False
+    assert speed.judge(steady_cruise).passed is None

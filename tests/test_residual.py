@@ -8,7 +8,7 @@ import pytest
 
 from dcdiag_daemon.core.calibration_runs import draw_motor, run_trajectory
 from dcdiag_daemon.core.decision import FaultKind, Transition
-from dcdiag_daemon.core.detectors.residual import WINDOW, ResidualDetector, chi_square_quantile
+from dcdiag_daemon.core.detectors.residual import FALSE_ALARM_SIGMAS, WINDOW, ResidualDetector, chi_square_quantile
 from dcdiag_daemon.core.diagnosis import DriveDiagnosis
 from dcdiag_daemon.core.estimator import StateEstimator
 from dcdiag_daemon.core.faults import parse_fault
@@ -77,3 +77,33 @@ def test_a_missing_reading_starts_the_window_afresh():
     after = Sample(0.061, 1.0, 100.0, 6.1, 100.0, 30.9)
     estimator.update(after)
     assert detector.judge(after).reason == "filling"
+
+
+def test_a_pass_after_a_failure_in_the_same_stretch_of_the_plan_is_evidence_of_nothing():
+    # the innovations set by hand: the estimator only carries them.  x axis: nominal 150 rad/s, omega_min 8:
+    # a steady plan at 100 rad/s is bit 0 (steady, at or above 75), at 30 rad/s bit 2 (steady, 18.75 to 37.5)
+    profile = replace(load_profile(DRIVES / "x-axis.yaml"), frames=None)
+    estimator = StateEstimator(profile)
+    detector = ResidualDetector(profile, estimator)
+    threshold = chi_square_quantile(3 * WINDOW, FALSE_ALARM_SIGMAS)
+
+    def judge(nu_current, planned):
+        estimator.valid, estimator.nu_speed, estimator.nu_position = True, 0.0, 0.0
+        estimator.nu_current = nu_current
+        return detector.judge(Sample(0.0, 0.0, planned, 0.0, planned, 0.0))
+
+    out = [judge(1.0, 100.0) for _ in range(WINDOW)]  # a window sum of 50, far below the threshold (~255)
+    assert out[-1].passed and out[-1].condition == 1 << 0
+    burst = judge(math.sqrt(2.0 * threshold), 100.0)  # one step's square twice the threshold: 50 windows fail
+    assert not burst.passed and burst.condition == 1 << 0
+    out = [judge(0.0, 100.0) for _ in range(WINDOW)]
+    assert [j.passed for j in out] == [False] * (WINDOW - 1) + [True]
+    # the burst has left the window, the plan unchanged: the window fits again, as one does once the state
+    # estimator has learnt a jam's torque as a load; no evidence that the fault is gone
+    assert out[-1].condition == 0 and out[-1].reason == "after a failure"
+    # the plan slows to the feed: once the feed's steps carry the window's sum, a stretch of another condition
+    out = [judge(1.0, 30.0) for _ in range(WINDOW)]
+    assert all(j.passed for j in out)
+    # the plan's step from 100 to 30 rad/s is slowing down (bit 2 * 6 + 2), and the window's whole sum
+    assert out[0].condition == 1 << 14 and out[0].reason == ""
+    assert out[-1].condition == 1 << 2 and out[-1].reason == ""

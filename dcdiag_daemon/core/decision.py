@@ -42,9 +42,11 @@ failures (the rule that raised it); a lone failure, as a serviceable drive
 shows now and then (eq. 19 at the start of each ramp), is not evidence that
 the fault is still there and does not undo the evidence that it is gone;
 its share is counted in f_c at the next confirming failure, with the passes
-around it.  A pass of condition 0 is evidence of nothing (a frozen reading
-agrees with anything that stands still, a cause detector's step on which
-another cause is named); ``ANY_CONDITION`` (every bit, the default) is one
+around it.  A pass of condition 0 is evidence of nothing, and not counted in
+the shares: a frozen reading agrees with anything that stands still; a cause
+detector's step on which another cause is named; a residual window that
+passes after a failure in the same stretch of the plan, the mismatch
+absorbed by the state estimator, not gone.  ``ANY_CONDITION`` (every bit, the default) is one
 condition of its own, that of a detector that tells none.  A fault active
 without a failure seen (carried over a restart) counts every pass of a
 condition other than 0 as one.

@@ -24,6 +24,15 @@ another speed: a reading's gain fault errs in proportion to what it reads
 (a speed gain fails every window at cruise and passes nine in ten at a feed
 a fifth as fast), an offset shows at rest, where the reading should be 0,
 and drowns in the model's tolerances at speed.
+
+A pass after a failure, the plan's condition the same since, is evidence
+of nothing (condition 0): the state estimator absorbs a mismatch that stays
+(a jam's torque is a load it learns within a few windows; the drift of a
+position gain fault at a feed is within its process noise), so a fault that
+fails a stretch of one condition and passes its rest has not been shown
+gone, and one gone in the middle of a stretch shows it in the next stretch
+of a condition it failed in.  A stretch is the run of judgements of one
+condition; a change of condition, or a window that starts afresh, ends it.
 """
 
 from __future__ import annotations
@@ -63,11 +72,13 @@ class ResidualDetector(Detector):
         self._condition_count = self._conditions.count
         self._ring_conditions: list[int] = [0] * WINDOW  # each step's plan condition (bit number)
         self._condition_sums: list[float] = [0.0] * self._condition_count  # the window's sum, by plan condition
+        self._failed_in = -1  # the condition (bit number) of the stretch in which the last failure came; -1 none
         self.reset()
 
     def reset(self) -> None:
         self._next = self._count = self._since_resum = 0
         self._sum = 0.0
+        self._failed_in = -1
         self._planned_before = math.nan  # omega*(k), from the step before
         sums = self._condition_sums
         for c in range(self._condition_count):
@@ -99,7 +110,15 @@ class ResidualDetector(Detector):
         if self._count < WINDOW:
             return FILLING
         value = self._sum * self._inverse_threshold
-        return Judgement(value <= 1.0, value, "", 1 << self._heaviest_condition())
+        heaviest = self._heaviest_condition()
+        if heaviest != self._failed_in:  # a stretch of another condition
+            self._failed_in = -1
+        if value > 1.0:
+            self._failed_in = heaviest
+            return Judgement(False, value, "", 1 << heaviest)
+        if self._failed_in >= 0:
+            return Judgement(True, value, "after a failure", 0)
+        return Judgement(True, value, "", 1 << heaviest)
 
     def _resum(self) -> None:
         ring, conditions, sums = self._ring, self._ring_conditions, self._condition_sums
