@@ -196,15 +196,17 @@ def test_a_fault_carried_over_without_a_failure_clears_on_any_pass_but_one_of_co
 def test_the_plans_condition_by_hand():
     # Isermann's motor: kM I_max / J = 0.33 * 8 / 1.92e-3 = 1375 rad/s^2; 5 % of it over T = 1 ms is a
     # change of 0.06875 rad/s per step; the octaves of the nominal 150 rad/s down to omega_min = 8:
-    # from 75, 37.5, 18.75, 9.375 and 8 rad/s, and below 8 (at rest): six bands, eighteen bits
+    # from 75, 37.5, 18.75, 9.375 and 8 rad/s, and below 8 (at rest): six bands; two directions times three
+    # motions times six bands, 36 bits: ((direction * 3) + motion) * 6 + band
     c = PlanConditions(make_profile())
     assert c.steady_change == 0.06875 and c.edges == [75.0, 37.5, 18.75, 9.375, 8.0]
-    assert c.bands == 6 and c.count == 18
-    assert c.of(10.0, 10.06) == 1 << 3  # steady, 9.375 to 18.75
-    assert c.of(8.5, 8.5) == 1 << 4  # steady, 8 to 9.375
+    assert c.bands == 6 and c.count == 36
+    assert c.of(10.0, 10.06) == 1 << 3  # forwards, steady, 9.375 to 18.75
+    assert c.of(8.5, 8.5) == 1 << 4  # forwards, steady, 8 to 9.375
     assert c.of(0.0, 0.0) == 1 << 5  # steady, at rest
-    assert c.of(80.0, 80.07) == 1 << 6  # speeding up, at or above 75
-    assert c.of(-80.0, -80.07) == 1 << 6  # |omega*| rises: speeding up backwards
-    assert c.of(10.0, 9.93) == 1 << (2 * 6 + 3)  # slowing down, 9.375 to 18.75
+    assert c.of(80.0, 80.07) == 1 << 6  # forwards, speeding up, at or above 75
+    assert c.of(-80.0, -80.07) == 1 << (4 * 6)  # |omega*| rises: backwards (3 + 1) speeding up, band 0
+    assert c.of(10.0, 9.93) == 1 << (2 * 6 + 3)  # forwards, slowing down, 9.375 to 18.75
+    assert c.of(-10.0, -10.0) == 1 << (3 * 6 + 3)  # backwards, steady, 9.375 to 18.75
     assert c.of(math.nan, 100.0) == 1 << 0  # a plan not known before: steady
-    assert c.of(0.0, math.nan) == 1 << 5  # a plan not known: steady, at rest
+    assert c.of(0.0, math.nan) == 1 << 5  # a plan not known: forwards, steady, at rest

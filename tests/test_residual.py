@@ -79,7 +79,7 @@ def test_a_missing_reading_starts_the_window_afresh():
     assert detector.judge(after).reason == "filling"
 
 
-def test_a_pass_after_a_failure_in_the_same_stretch_of_the_plan_is_evidence_of_nothing():
+def test_a_pass_after_a_failure_in_the_same_stretch_of_the_plan_is_not_judged_afresh():
     # the innovations set by hand: the estimator only carries them.  x axis: nominal 150 rad/s, omega_min 8:
     # a steady plan at 100 rad/s is bit 0 (steady, at or above 75), at 30 rad/s bit 2 (steady, 18.75 to 37.5)
     profile = replace(load_profile(DRIVES / "x-axis.yaml"), frames=None)
@@ -100,10 +100,10 @@ def test_a_pass_after_a_failure_in_the_same_stretch_of_the_plan_is_evidence_of_n
     assert [j.passed for j in out] == [False] * (WINDOW - 1) + [True]
     # the burst has left the window, the plan unchanged: the window fits again, as one does once the state
     # estimator has learnt a jam's torque as a load; no evidence that the fault is gone
-    assert out[-1].condition == 0 and out[-1].reason == "after a failure"
+    assert out[-1].condition == 1 << 0 and not out[-1].afresh and out[-1].reason == "after a failure"
     # the plan slows to the feed: once the feed's steps carry the window's sum, a stretch of another condition
     out = [judge(1.0, 30.0) for _ in range(WINDOW)]
     assert all(j.passed for j in out)
     # the plan's step from 100 to 30 rad/s is slowing down (bit 2 * 6 + 2), and the window's whole sum
-    assert out[0].condition == 1 << 14 and out[0].reason == ""
-    assert out[-1].condition == 1 << 2 and out[-1].reason == ""
+    assert out[0].condition == 1 << 14 and out[0].afresh
+    assert out[-1].condition == 1 << 2 and out[-1].afresh

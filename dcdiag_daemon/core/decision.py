@@ -13,8 +13,8 @@ that it is well again.
 A fault clears only on evidence that it is gone, gathered where it would
 show.  Each judgement names the operating condition of its step as one bit
 of an int (``condition``; the detector says which: for eq. 19, the residual,
-the limits and the cause kinds the plan's motion and speed octave,
-``PlanConditions``; for the measuring system the direction and quarter of the
+the limits and the cause kinds the plan's direction, motion and speed
+octave, ``PlanConditions``; for the measuring system the direction and quarter of the
 nominal speed the angle moved at).  What a pass in a condition proves
 depends on how the fault showed there while it was held: an overload that
 fails every step of the ramps' slowest octave proves itself gone by passing
@@ -44,9 +44,12 @@ the fault is still there and does not undo the evidence that it is gone;
 its share is counted in f_c at the next confirming failure, with the passes
 around it.  A pass of condition 0 is evidence of nothing, and not counted in
 the shares: a frozen reading agrees with anything that stands still; a cause
-detector's step on which another cause is named; a residual window that
-passes after a failure in the same stretch of the plan, the mismatch
-absorbed by the state estimator, not gone.  ``ANY_CONDITION`` (every bit, the default) is one
+detector's step on which another cause is named.  A pass not judged
+``afresh`` (a residual window that passes after a failure in the same
+stretch of the plan, the mismatch absorbed by the state estimator, not
+gone) counts in its condition's share and is no evidence: a fault that
+fails the first steps of each stretch of a condition and passes the rest
+shows there in the share it does.  ``ANY_CONDITION`` (every bit, the default) is one
 condition of its own, that of a detector that tells none.  A fault active
 without a failure seen (carried over a restart) counts every pass of a
 condition other than 0 as one.
@@ -73,6 +76,8 @@ current-limited acceleration kM*I_max/J: the torque it asks for acceleration is 
 share of the stall torque that friction and load take anyway."""
 MOTIONS: Final = 3
 """The plan's motions ``PlanConditions`` tells apart: steady, speeding up, slowing down."""
+DIRECTIONS: Final = 2
+"""The plan's directions ``PlanConditions`` tells apart: forwards (omega* >= 0) and backwards."""
 
 
 class FaultKind(IntEnum):
@@ -108,41 +113,53 @@ class Transition(Enum):
 class Judgement:
     """One detector's word on one step: ``passed`` is None where it could not judge.
 
+    ``afresh`` False: a pass that the detector's memory ties to an earlier
+    failure (a residual window after a failure in the same stretch of the
+    plan): it counts in its condition's share, as a step judged while the
+    fault was held, and is no evidence that the fault is gone.
+
     A plain class, as ``Sample`` is and for the same reason: every detector
     makes one a step.
     """
 
-    def __init__(self, passed: bool | None, value: float, reason: str = "", condition: int = ANY_CONDITION):
+    def __init__(self, passed: bool | None, value: float, reason: str = "", condition: int = ANY_CONDITION,
+                 afresh: bool = True):
         self.passed = passed
         self.value = value
         self.reason = reason
         self.condition = condition
+        self.afresh = afresh
 
     def __repr__(self) -> str:
         return (f"Judgement(passed={self.passed!r}, value={self.value!r}, reason={self.reason!r}, "
-                f"condition={self.condition!r})")
+                f"condition={self.condition!r}, afresh={self.afresh!r})")
 
 
 class PlanConditions:
-    """A step's operating condition from the drive's plan: its motion and its speed octave, one bit.
+    """A step's operating condition from the drive's plan: its direction, motion and speed octave, one bit.
 
-    Motion 0 steady, 1 speeding up (|omega*| rising), 2 slowing down.  The
-    speed band of |omega*(k+1)|: band 0 at or above half the nominal speed,
-    band b an octave below band b - 1 (nominal / 2^(b+1) to nominal / 2^b),
-    down to omega_min; the last band below omega_min (the plan at rest).  The
-    bit is ``motion * bands + band``.  What the plan asks decides what a step
-    can show of the drive: the torque of an acceleration (an overload, a
-    larger inertia, a drive that lags) shows only while the plan changes, a
-    speed limit only at speed, an offset of a reading at rest.  And how much
-    a fault shows depends on the speed as a power of it: a reading's gain
-    fault errs in proportion to the speed, a constant deviation (an offset, a
-    lag of the drive) weighs in eq. 19's ratio omega*/omega^ and against the
-    model's tolerances in inverse proportion to it, the state estimator's
-    uncertainty grows with it; within an octave such a visibility changes by
-    at most a factor of 2 to the power, across the range of a cnc cycle by
-    hundreds.  A pass at cruise is no evidence against a deviation seen at a
-    feed a fifth as fast.  The same numbers are what ``core.judging`` gives
-    whole runs.
+    Direction 0 forwards (omega*(k+1) >= 0), 1 backwards.  Motion 0 steady,
+    1 speeding up (|omega*| rising), 2 slowing down.  The speed band of
+    |omega*(k+1)|: band 0 at or above half the nominal speed, band b an
+    octave below band b - 1 (nominal / 2^(b+1) to nominal / 2^b), down to
+    omega_min; the last band below omega_min (the plan at rest).  The bit is
+    ``((direction * MOTIONS) + motion) * bands + band``.  What the plan asks
+    decides what a step can show of the drive: the torque of an acceleration
+    (an overload, a larger inertia, a drive that lags) shows only while the
+    plan changes, a speed limit only at speed, an offset of a reading at
+    rest.  How much a fault shows depends on the speed as a power of it: a
+    reading's gain fault errs in proportion to the speed, a constant
+    deviation (an offset, a lag of the drive) weighs in eq. 19's ratio
+    omega*/omega^ and against the model's tolerances in inverse proportion to
+    it, the state estimator's uncertainty grows with it; within an octave
+    such a visibility changes by at most a factor of 2 to the power, across
+    the range of a cnc cycle by hundreds: a pass at cruise is no evidence
+    against a deviation seen at a feed a fifth as fast.  And on the
+    direction: an offset of the speed reading makes a drive that runs
+    forwards look ahead of its plan and one that runs backwards look behind
+    it, as gravity on a vertical axis loads one direction; a pass forwards
+    is no evidence against a fault seen backwards.  The same numbers are
+    what ``core.judging`` gives whole runs.
     """
 
     def __init__(self, profile: DriveProfile):
@@ -158,7 +175,7 @@ class PlanConditions:
         self.edges: list[float] = edges
         """The bands' lower edges (rad/s), falling: band b holds edges[b] <= |omega*| < edges[b - 1]."""
         self.bands = len(edges) + 1
-        self.count = MOTIONS * self.bands
+        self.count = DIRECTIONS * MOTIONS * self.bands
         """Bits the conditions use: 0 to count - 1."""
         if self.count > CONDITION_BITS:
             raise ValueError(f"{self.bands} speed bands from the nominal speed {profile.nominal_speed} to "
@@ -167,7 +184,7 @@ class PlanConditions:
     def index(self, planned_before: float, planned: float) -> int:
         """The condition's bit number (0 to count - 1) of a step planned omega*(k) -> omega*(k+1).
 
-        A plan not known (nan) counts as steady, at rest.
+        A plan not known (nan) counts as steady, at rest, forwards.
         """
         change = abs(planned) - abs(planned_before)
         motion = 0
@@ -181,7 +198,8 @@ class PlanConditions:
             if speed >= edge:
                 break
             band += 1
-        return motion * self.bands + band
+        direction = 1 if planned < 0.0 else 0
+        return (direction * MOTIONS + motion) * self.bands + band
 
     def of(self, planned_before: float, planned: float) -> int:
         """The condition (its bit) of a step planned omega*(k) -> omega*(k+1)."""
@@ -304,7 +322,8 @@ class Debouncer:
         self._next = slot + 1 if slot + 1 < self._size else 0
         if passed:
             if self.active:
-                self._evidence += self.weight(condition)  # before its own step counts in the shares
+                if judgement.afresh:
+                    self._evidence += self.weight(condition)  # before its own step counts in the shares
                 self._note(condition, False)
         else:
             self._failures += 1

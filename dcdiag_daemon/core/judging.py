@@ -19,7 +19,7 @@ import numpy as np
 
 from .criterion import Criterion, Verdict
 from .criterion_arrays import evaluate_array, previous_plan
-from .decision import ANY_CONDITION, Debouncer, Judgement, PlanConditions, Transition
+from .decision import ANY_CONDITION, MOTIONS, Debouncer, Judgement, PlanConditions, Transition
 from .profile import DecisionSettings
 
 
@@ -43,7 +43,8 @@ def plan_conditions(conditions: PlanConditions, planned: np.ndarray) -> np.ndarr
     motion = np.where(change >= conditions.steady_change, 1, np.where(change <= -conditions.steady_change, 2, 0))
     # the edges |omega*| is not at or above: the band's number (nan: all of them, at rest, as the live loop has it)
     band = (~(np.abs(planned)[:, None] >= np.asarray(conditions.edges)[None, :])).sum(axis=1)
-    return np.left_shift(1, motion * conditions.bands + band).astype(np.int64)
+    direction = (planned < 0.0).astype(np.int64)
+    return np.left_shift(1, (direction * MOTIONS + motion) * conditions.bands + band).astype(np.int64)
 
 
 def window_counts(below: np.ndarray, window: int) -> np.ndarray:

@@ -25,14 +25,17 @@ another speed: a reading's gain fault errs in proportion to what it reads
 a fifth as fast), an offset shows at rest, where the reading should be 0,
 and drowns in the model's tolerances at speed.
 
-A pass after a failure, the plan's condition the same since, is evidence
-of nothing (condition 0): the state estimator absorbs a mismatch that stays
-(a jam's torque is a load it learns within a few windows; the drift of a
-position gain fault at a feed is within its process noise), so a fault that
-fails a stretch of one condition and passes its rest has not been shown
-gone, and one gone in the middle of a stretch shows it in the next stretch
-of a condition it failed in.  A stretch is the run of judgements of one
-condition; a change of condition, or a window that starts afresh, ends it.
+A pass after a failure, the plan's condition the same since, is not judged
+afresh (``Judgement.afresh``: it counts in its condition's share of failures
+and is no evidence that the fault is gone).  The state estimator absorbs a
+mismatch that stays (a jam's torque is a load it learns within a few
+windows; the drift of a position gain fault at a feed is within its process
+noise): a fault that fails the first windows of a stretch of one condition
+and passes the rest has not been shown gone there, and shows there in the
+share it fails; one gone in the middle of a stretch shows it in the next
+stretch of a condition it failed in.  A stretch is the run of judgements of
+one condition; a change of condition, or a window that starts afresh, ends
+it.
 """
 
 from __future__ import annotations
@@ -117,7 +120,7 @@ class ResidualDetector(Detector):
             self._failed_in = heaviest
             return Judgement(False, value, "", 1 << heaviest)
         if self._failed_in >= 0:
-            return Judgement(True, value, "after a failure", 0)
+            return Judgement(True, value, "after a failure", 1 << heaviest, False)
         return Judgement(True, value, "", 1 << heaviest)
 
     def _resum(self) -> None:
