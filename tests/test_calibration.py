@@ -251,11 +251,11 @@ def test_vectorised_judging_raises_when_the_live_daemon_raises():
                                               telemetry.planned_speed, eq19_conditions(profile))
         assert (raised.tolist(), cleared.tolist()) == live
         n_raises, n_clears = n_raises + len(live[0]), n_clears + len(live[1])
-    # raises and clears on three runs: the comparison is not vacuous.  The two dropouts raise once: the
-    # first shows in the first ramp (the plan speeding up); the cruise, the slowing down and the feed
-    # after it are no evidence that it is gone, the second comes in the feed, and the feed's passes
-    # after the second clear it (a clear needs evidence where the fault showed, core.decision).
-    assert (n_raises, n_clears) == (3, 2)
+    # raises and clears on three runs: the comparison is not vacuous.  A dropout of the speed reading
+    # while the plan moves is a stall (-inf), a failure of every condition (core.decision): each of the
+    # two raises and clears on the 30 passes (clear_count) of whatever the plan does after it, the
+    # first in the ramp it came in, the second in the feed; the jam the same; the gain stays raised.
+    assert (n_raises, n_clears) == (4, 3)
 
 
 def test_a_calibration_batch_times_detection_as_the_live_daemon():

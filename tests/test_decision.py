@@ -34,13 +34,13 @@ def test_failures_that_leave_the_window_do_not_count():
 
 def test_clears_only_after_enough_good_steps_with_no_confirming_failure_among_them():
     d = Debouncer(DecisionSettings(window=3, raise_count=2, clear_count=3))
-    assert feed(d, [BAD, BAD]) == [None, Transition.RAISE]  # held 2 steps, failed 2: a pass weighs 1
-    # a failure that confirms the fault (the window holds two again) restarts the count: held B B G B,
-    # 3 of 4 failed, each pass now weighs 3/4
-    assert feed(d, [GOOD, BAD, GOOD, GOOD]) == [None] * 4  # 1.5 of the 3 expected failures not seen
-    # a lone failure (one in the window) does not restart it: G G, B, G G G make five passes, 3.75 >= 3,
-    # and the fourth (3.0) clears
-    assert feed(d, [BAD, GOOD, GOOD]) == [None, None, Transition.CLEAR]
+    assert feed(d, [BAD, BAD]) == [None, Transition.RAISE]  # held 2 steps, failed 2
+    # each pass weighs the share failed so far: 2/2, then the window holds B G B, a confirming failure
+    # (3 of 4 failed) that restarts the count; 3/4, 3/5 make 1.35 of the 3 expected failures
+    assert feed(d, [GOOD, BAD, GOOD, GOOD]) == [None] * 4
+    # a lone failure (one in the window) does not restart it, and counts in the share: 4 of 7; the passes
+    # after it weigh 4/7, 4/8, 4/9, 4/10: 1.35 + 1.92 = 3.27 >= 3 at the fourth
+    assert feed(d, [BAD, GOOD, GOOD, GOOD, GOOD]) == [None] * 4 + [Transition.CLEAR]
     assert not d.active
 
 
@@ -71,10 +71,11 @@ def test_fault_codes_match_the_dbc_value_table():
 
 def test_a_clear_leaves_no_failures_behind_to_raise_again():
     # issue 14 item 4: window 20, raise 5, clear 10; thirty failing steps, then only passing ones.
-    # Before the fix: raise (step 4), clear (39), raise (40), clear (50).
+    # Before the fix: raise (step 4), clear (39), raise (40), clear (50).  The passes weigh 30/30,
+    # 30/31, ..., 30/41 (each counts in the share): 10.24 >= 10 at the twelfth, step 41 (9.46 at the 11th)
     d = Debouncer(DecisionSettings(window=20, raise_count=5, clear_count=10))
     out = feed(d, [BAD] * 30 + [GOOD] * 100)
-    assert [(i, t) for i, t in enumerate(out) if t] == [(4, Transition.RAISE), (39, Transition.CLEAR)]
+    assert [(i, t) for i, t in enumerate(out) if t] == [(4, Transition.RAISE), (41, Transition.CLEAR)]
 
 
 def reference_transitions(decision, passes):
@@ -82,10 +83,10 @@ def reference_transitions(decision, passes):
 
     Raise at step i when, counting only steps after the last clear, at least
     raise_count of the last window steps failed; a failure while raised at
-    which that holds again confirms the fault.  The share f: the failures
-    after the last clear among the window's steps at the raise and the steps
-    after it up to the last confirming failure; clear when the passes after
-    that failure, each worth f, add up to clear_count.
+    which that holds again confirms the fault.  A pass at j weighs the share
+    of failures (after the last clear) among the steps from the raise
+    window's first to j - 1; clear when the passes after the last confirming
+    failure weigh clear_count.
     """
     out, active, since, confirmed, raised = [], False, 0, 0, 0  # since: the first step that counts
     for i, passed in enumerate(passes):
@@ -98,12 +99,11 @@ def reference_transitions(decision, passes):
         else:
             if not passed and holds:
                 confirmed = i
-            held = range(max(raised - decision.window + 1, 0), confirmed + 1)
-            share = sum(1 for j in held if not passes[j] and j >= since) / len(held)
+            first = max(raised - decision.window + 1, 0)
             evidence = 0.0
             for j in range(confirmed + 1, i + 1):
                 if passes[j]:
-                    evidence += share
+                    evidence += sum(1 for k in range(first, j) if not passes[k] and k >= since) / (j - first)
             if evidence >= decision.clear_count:
                 out.append((i, Transition.CLEAR))
                 active, since = False, i + 1
@@ -147,11 +147,13 @@ def test_a_fault_seen_in_ramps_clears_only_on_passing_ramps():
     # a cruise passes, a thousand steps long: no evidence, the fault stays; nor does it break a run of ramps
     assert feed(d, [good_cruise] * 1000) == [None] * 1000
     # the next move fails again: two failures in the window confirm the fault, the count starts afresh;
-    # the ramps' steps while it was held: F F, P P F F, 4 of 6 failed, a passing ramp now weighs 2/3
+    # the ramps' steps so far: F F, P P F F, 4 of 6 failed
     assert feed(d, [good_ramp, good_ramp, bad_ramp, bad_ramp]) == [None] * 4
+    # the passing ramps weigh 4/6, 4/7, then 4/8, 4/9, 4/10, 4/11 (each counts in the share, the cruise's
+    # in its own, which never failed): 2.95 < 3; the seventh, 4/12, clears
     assert feed(d, [good_ramp, good_cruise, good_ramp, good_cruise]) == [None] * 4
-    assert feed(d, [good_ramp, good_ramp]) == [None, None]  # 4 ramps: 8/3 < 3 expected failures
-    assert feed(d, [good_ramp]) == [Transition.CLEAR]  # the fifth: 10/3
+    assert feed(d, [good_ramp] * 4) == [None] * 4
+    assert feed(d, [good_ramp]) == [Transition.CLEAR]
 
 
 def test_a_fault_seen_in_one_condition_stays_raised_through_passes_in_another_and_clears_where_it_shows():
@@ -169,21 +171,22 @@ def test_a_fault_seen_in_one_condition_stays_raised_through_passes_in_another_an
     for _ in range(20):  # twenty cycles of a move and the feed, the fault still there: raised throughout
         assert feed(d, move + at_feed) == [None] * (len(move) + len(at_feed))
     assert d.active
-    # the moves' 560 passes a cycle weighed nothing.  The feed's share: its 21 x 100 steps but the last,
-    # a pass after the last confirming failure (the 50th of the 21st feed), held with the fault: 1050 of
-    # 2099 failed.  The fault gone, the feed passes, each worth 1050/2099: with that last pass, 20 expected
-    # failures take 40 passes, the 39th of the feed's now
+    # the moves' 560 passes a cycle weighed nothing.  The feed's share: its 21 x 100 steps, 1050 failed,
+    # the last a pass after the last confirming failure (the 50th of the 21st feed), which weighed
+    # 1050/2099.  The fault gone, the feed passes, each weighing 1050/(2100 + k) for the k-th before it:
+    # 40 of them and that one weigh 20.3 >= 20 (39: 19.8)
     assert feed(d, move) == [None] * len(move)
-    out = feed(d, [feed_passes] * 39)
-    assert out == [None] * 38 + [Transition.CLEAR]
+    out = feed(d, [feed_passes] * 40)
+    assert out == [None] * 39 + [Transition.CLEAR]
 
 
 def test_a_failure_while_active_adds_its_condition_and_a_pass_of_condition_0_is_no_evidence():
     d = Debouncer(DecisionSettings(window=2, raise_count=1, clear_count=2))
     good_cruise, nothing = Judgement(True, 0.0, "", CRUISE), Judgement(True, 0.0, "", 0)
     assert feed(d, [Judgement(False, 0.0, "", RAMP), Judgement(False, 0.0, "", CRUISE)]) == [Transition.RAISE, None]
-    assert feed(d, [nothing] * 50) == [None] * 50
-    assert feed(d, [good_cruise, good_cruise]) == [None, Transition.CLEAR]
+    assert feed(d, [nothing] * 50) == [None] * 50  # neither evidence nor counted in a share
+    # the cruise held 1 step, failed 1: the passes weigh 1/1, 1/2, 1/3, 1/4: 2.08 >= 2 at the fourth
+    assert feed(d, [good_cruise] * 4) == [None] * 3 + [Transition.CLEAR]
 
 
 def test_a_fault_carried_over_without_a_failure_clears_on_any_pass_but_one_of_condition_0():

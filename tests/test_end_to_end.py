@@ -76,8 +76,12 @@ def test_each_visible_fault_raises_its_alarm_within_bounded_steps_and_clears(spe
     assert cleared and cleared[-1].time > raised[0].time
     decoded = [(a["DriveId"], str(a["Fault"])) for a in alarms]
     assert (1, kind.label) in decoded and (1, "cleared") in decoded
-    # a cause kind (7-14) clears only on evidence gathered in excited motion, seconds of it: not within this run
-    assert [k for k in daemon.engine.drives()[0].active if k < FaultKind.RESISTANCE] == []
+    # a cause kind (7-14) clears only on evidence gathered in excited motion, seconds of it: not within this run;
+    # nor may the residual: a jam held at the feed is raised at its onset and fits the model again once the
+    # state estimator has learnt its torque, which is no evidence, and the plan's conditions it failed in
+    # (the feed, the ramp it was released in) do not come again within the run (core.decision)
+    active = [k for k in daemon.engine.drives()[0].active if k < FaultKind.RESISTANCE]
+    assert kind not in active and set(active) <= {FaultKind.RESIDUAL}
 
 
 def test_three_axes_judged_together_only_the_faulty_one_alarms():

@@ -68,17 +68,18 @@ def test_alarm_log_of_a_replay_decodes_with_cantools(logs, tmp_path):
     cli("replay", str(logs[".log"][1]), "--profiles", X_AXIS, "--output", str(alarms))
     frames = [line.split()[2] for line in alarms.read_text().splitlines()]
     decoded = [DB.decode_message(int(f.split("#")[0], 16), bytes.fromhex(f.split("#")[1])) for f in frames]
-    # as the daemon: the error reset of its start, then the jam raised and cleared (eq. 19 and the residual)
-    # and the overload raised (load); a CANopen master following them (canopen's EmcyConsumer) holds at the end
-    # what is still active: the overload, cleared only on evidence from excited motion, which the log's last
-    # second after the jam does not hold
+    # as the daemon: the error reset of its start, then the jam raised (eq. 19, the residual) and cleared
+    # (eq. 19) and the overload raised (load); a CANopen master following them (canopen's EmcyConsumer) holds
+    # at the end what is still active: the overload, cleared only on evidence from excited motion, and the
+    # residual, cleared only on windows of the plan's conditions it failed in (the feed, where the jam began;
+    # the windows that fit while the jam held the shaft are no evidence): neither is in the log's last second
     assert (decoded[0]["DriveId"], str(decoded[0]["Fault"])) == (0, "cleared")
     assert {(d["DriveId"], str(d["Fault"])) for d in decoded[1:]} == {(1, "cleared"), (1, "residual"),
                                                                       (1, "unidentifiable"), (1, "load")}
     master = EmcyConsumer()
     for f in frames:
         master.on_emcy(int(f.split("#")[0], 16), bytes.fromhex(f.split("#")[1]), 0.0)
-    assert [e.code for e in master.active] == [0xFF00 + int(FaultKind.LOAD)]
+    assert [e.code for e in master.active] == [0xFF00 + int(FaultKind.LOAD), 0xFF00 + int(FaultKind.RESIDUAL)]
 
 
 CANDUMP_LINE = re.compile(r"^\(\d+\.\d{6}\) [a-z0-9]+ [0-9A-F]{3}#(?:[0-9A-F]{2}){0,8}(?: [RT])?$")

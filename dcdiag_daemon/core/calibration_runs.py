@@ -22,7 +22,7 @@ from .criterion import Criterion
 from .detectors.identifiability import eq19_conditions
 from .fault_cases import FaultCase
 from .faults import Fault
-from .judging import debounce, judge, plan_conditions, window_counts, window_threshold
+from .judging import debounce, judge, judgement_conditions, plan_conditions, window_counts, window_threshold
 from .profile import DriveProfile, MotorParameters, Tolerances
 from .simulator import DriveSimulator
 from .trajectory import Trajectory, preset
@@ -128,7 +128,7 @@ def simulate_batch(batch: Batch, report: Callable[[int], None] | None = None) ->
             c_time = float(t[first + hit[0]]) if hit.size else math.nan
         result = RunResult(spec.case, onset, c, c_before, c_time, int(v.size), int(np.isneginf(v).sum()))
         if batch.gamma is not None:
-            raised, cleared = debounce(v <= batch.gamma, settings, conditions[judged[i]])
+            raised, cleared = debounce(v <= batch.gamma, settings, judgement_conditions(conditions[judged[i]], v))
             raised_t, cleared_t = t[raised], t[cleared]
             before = raised_t < onset
             if spec.fault is None:

@@ -12,47 +12,52 @@ that it is well again.
 
 A fault clears only on evidence that it is gone, gathered where it would
 show.  Each judgement names the operating condition of its step as one bit
-of an int (``condition``; the detector says which: for eq. 19, the residual,
-the limits and the cause kinds the plan's direction, motion and speed
-octave, ``PlanConditions``; for the measuring system the direction and quarter of the
-nominal speed the angle moved at).  What a pass in a condition proves
+of an int (``condition``; the detector says which: for eq. 19, the
+residual, the limits and the cause kinds the plan's direction, motion and
+speed octave, ``PlanConditions``; for the measuring system the direction
+and quarter of the nominal speed the angle moved at).  What a pass in a condition proves
 depends on how the fault showed there while it was held: an overload that
 fails every step of the ramps' slowest octave proves itself gone by passing
 there, and a speed-gain fault that fails 1 step in 10 at the feed speed (the
-window still holding the ramp before it) proves nothing by passing at the
+window still holding the ramp before it) proves little by passing at the
 feed, where it passes nine times in ten while it is there.  So the debouncer
-keeps, per condition c, the share f_c of the judged steps that failed while
-the fault was held (from the window that raised it up to the last failure
-that *confirmed* it), and weighs each pass after that failure by f_c: the
-evidence is the number of failures the fault, had it stayed, would have
-shown in those passes, and the fault clears when it reaches ``clear_count``
-with no confirming failure among them.  Under a fault still there, none of
-that many expected failures coming is as unlikely as ``clear_count`` passes
-in a row where it always fails; in a condition where the fault failed every
-step this is the plain count of ``clear_count`` passes, and a condition it
-never failed in (a cruise, for a fault of the ramps) is no evidence.  The
-bound: a fault that is gone clears after at most clear_count / f_c judged
-steps of the condition c where it showed most (200 steps where it failed
-every step); on a plan that never returns to a condition the fault failed
-in, it does not clear, as a fault seen only in ramps of a drive that stops
-ramping stays raised.
+counts, per condition c, the judged steps and the failures since the window
+that raised the fault, and weighs each pass by f_c, the share of c's steps
+that failed so far: the evidence is the number of failures the fault, had it
+stayed, would have been expected to show in the passes since the last
+failure that *confirmed* it, and the fault clears when that reaches
+``clear_count``.  In a condition where the fault failed every step this is
+the plain count of ``clear_count`` passes; a condition it never failed in (a
+cruise, for a fault of the ramps) is no evidence; and the passes count in
+the share they are weighed by, so that a fault that fails the first steps of
+each stretch of a condition and passes the rest (a larger inertia settling
+into the feed after its ramp) shows there in the share it fails, not in the
+share of its failures alone.  The bound: a fault gone after failing F_c of
+J_c judged steps of c clears within J_c (e^(clear_count / F_c) - 1) passes of
+c, about clear_count where it failed every step of a long stretch (221 after
+1000 failures, 344 after 200), 1.7 J_c where it failed clear_count of them;
+a fault that failed c only a few times needs other conditions' evidence, and
+on a plan that never returns to a condition the fault failed in, it does not
+clear: a fault seen only in ramps of a drive that stops ramping stays
+raised.
 
 A failure *confirms* the fault where the window then holds ``raise_count``
 failures (the rule that raised it); a lone failure, as a serviceable drive
 shows now and then (eq. 19 at the start of each ramp), is not evidence that
-the fault is still there and does not undo the evidence that it is gone;
-its share is counted in f_c at the next confirming failure, with the passes
-around it.  A pass of condition 0 is evidence of nothing, and not counted in
-the shares: a frozen reading agrees with anything that stands still; a cause
-detector's step on which another cause is named.  A pass not judged
-``afresh`` (a residual window that passes after a failure in the same
-stretch of the plan, the mismatch absorbed by the state estimator, not
-gone) counts in its condition's share and is no evidence: a fault that
-fails the first steps of each stretch of a condition and passes the rest
-shows there in the share it does.  ``ANY_CONDITION`` (every bit, the default) is one
-condition of its own, that of a detector that tells none.  A fault active
-without a failure seen (carried over a restart) counts every pass of a
-condition other than 0 as one.
+the fault is still there and does not undo the evidence that it is gone
+(it counts in f_c).  A pass of condition 0 is evidence of nothing, and not
+counted in the shares: a frozen reading agrees with anything that stands
+still; a cause detector's step on which another cause is named.  A pass
+not judged ``afresh`` (a residual window that passes after a failure in the
+same stretch of the plan, the mismatch absorbed by the state estimator, not
+gone) counts in its condition's share and is no evidence.
+A judgement of several bits counts in each; ``ANY_CONDITION`` (every bit,
+the default) in all: that of a detector that tells none, and eq. 19's of a
+drive commanded to move that does not (stalled), which any motion of the
+plan would show again, so that a pass in any condition is evidence that the
+stall is over.  A fault active without a failure seen
+(carried over a restart) counts every pass of a condition other than 0 as
+one.  A gap in the steps forgets the window, not the counts nor the evidence.
 """
 
 from __future__ import annotations
@@ -64,11 +69,10 @@ from typing import Final
 from .profile import DecisionSettings, DriveProfile
 
 ANY_CONDITION: Final = -1
-"""Every bit set: the condition of a judgement whose detector tells none; one condition of its own."""
+"""Every bit set: a judgement of every condition (a detector that tells none; a drive stalled, which
+any motion of the plan would show)."""
 CONDITION_BITS: Final = 62
 """Bits a condition may use (0 to 61): an int of them stays a machine word where compiled (setup.py)."""
-_ANY_CLASS: Final = CONDITION_BITS  # where the debouncer counts the judgements of ANY_CONDITION
-_CLASSES: Final = CONDITION_BITS + 1
 
 STEADY_SHARE: Final = 0.05
 """The plan counts as steady while it changes by less than this share of the nominal motor's
@@ -206,16 +210,6 @@ class PlanConditions:
         return 1 << self.index(planned_before, planned)
 
 
-def condition_class(condition: int) -> int:
-    """Where the debouncer counts a judgement of ``condition``: its bit's number, ``_ANY_CLASS`` for
-    ANY_CONDITION (or any int of several bits), -1 for 0 (evidence of nothing)."""
-    if condition == 0:
-        return -1
-    if condition < 0 or condition & (condition - 1):
-        return _ANY_CLASS
-    return condition.bit_length() - 1
-
-
 class Debouncer:
     """m-of-n raise, clear on ``clear_count`` expected failures not seen; keeps the window's minimum value
     (eq. 19's min).
@@ -237,14 +231,10 @@ class Debouncer:
         self._next = 0  # the ring's slot for the next judged step: the oldest once the ring is full
         self._filled = 0
         self._failures = 0
-        # while active, per condition class: judged steps and failures while the fault was held (from the raise
-        # window to the last confirming failure), and those since that failure, not yet counted in them
-        self._held: list[int] = [0] * _CLASSES
-        self._shown: list[int] = [0] * _CLASSES
-        self._recent: list[int] = [0] * _CLASSES
-        self._recent_failed: list[int] = [0] * _CLASSES
-        self._recent_classes: list[int] = []  # the classes with a step since the last confirming failure
-        self._held_steps = 0  # the judged steps counted in _held, of every class
+        # while active, per condition class: the judged steps since the raise window began, and their failures
+        self._held: list[int] = [0] * CONDITION_BITS
+        self._shown: list[int] = [0] * CONDITION_BITS
+        self._failure_seen = False  # while active: a failure counted (not so for a fault carried over)
         self._evidence = 0.0  # while active: the failures expected, and not seen, since the last confirming one
 
     def reset(self) -> None:
@@ -258,46 +248,49 @@ class Debouncer:
         for i in range(self._size):
             failed[i] = False
         self._failures = 0
-        held, shown, recent, recent_failed = self._held, self._shown, self._recent, self._recent_failed
-        for c in range(_CLASSES):
-            held[c] = shown[c] = recent[c] = recent_failed[c] = 0
-        self._recent_classes.clear()
-        self._held_steps = 0
-        self._evidence = 0.0
-
-    def _count_recent(self) -> None:
-        """Count the steps since the last confirming failure as judged while the fault was held."""
-        held, shown, recent, recent_failed = self._held, self._shown, self._recent, self._recent_failed
-        for c in self._recent_classes:
-            self._held_steps += recent[c]
-            held[c] += recent[c]
-            shown[c] += recent_failed[c]
-            recent[c] = recent_failed[c] = 0
-        self._recent_classes.clear()
+        held, shown = self._held, self._shown
+        for c in range(CONDITION_BITS):
+            held[c] = shown[c] = 0
+        self._failure_seen = False
         self._evidence = 0.0
 
     def _note(self, condition: int, failed: bool) -> None:
-        """A judged step while active, in the counts of the steps since the last confirming failure."""
-        c = condition_class(condition)
-        if c < 0:
+        """A judged step while active, in the counts of each condition (bit) it names."""
+        if condition == 0:
             return
-        if self._recent[c] == 0:
-            self._recent_classes.append(c)
-        self._recent[c] += 1
+        held, shown = self._held, self._shown
+        if condition > 0 and condition & (condition - 1) == 0:  # one bit: the detectors' own case
+            c = condition.bit_length() - 1
+            held[c] += 1
+            if failed:
+                shown[c] += 1
+        else:
+            for c in range(CONDITION_BITS):
+                if (condition >> c) & 1:
+                    held[c] += 1
+                    if failed:
+                        shown[c] += 1
         if failed:
-            self._recent_failed[c] += 1
+            self._failure_seen = True
 
     def weight(self, condition: int) -> float:
         """What a pass of ``condition`` is worth as evidence that the active fault is gone: the share of
-        the judged steps of its condition that failed while the fault was held (0 where none was judged);
-        a fault held without a failure seen (carried over) counts any pass but one of condition 0 as 1."""
-        c = condition_class(condition)
-        if c < 0:
+        the judged steps of its condition that failed while the fault was held, so far (0 where none was
+        judged; of several conditions, the largest); a fault held without a failure seen (carried over)
+        counts any pass but one of condition 0 as 1."""
+        if condition == 0:
             return 0.0
-        held = self._held[c]
-        if held:
-            return self._shown[c] / held
-        return 0.0 if self._held_steps else 1.0
+        if not self._failure_seen:
+            return 1.0
+        held, shown = self._held, self._shown
+        if condition > 0 and condition & (condition - 1) == 0:
+            c = condition.bit_length() - 1
+            return shown[c] / held[c] if held[c] else 0.0
+        best = 0.0
+        for c in range(CONDITION_BITS):
+            if (condition >> c) & 1 and held[c]:
+                best = max(best, shown[c] / held[c])
+        return best
 
     @property
     def window_minimum(self) -> float:
@@ -330,13 +323,12 @@ class Debouncer:
             if self.active:
                 self._note(condition, True)
             if self._failures >= self._raise_count:  # the raise rule holds: the fault is there
+                self._evidence = 0.0
                 if not self.active:
                     self.active = True
                     for i in range(self._filled):  # the window that raised it: judged with the fault
                         self._note(self._conditions[i], self._failed[i])
-                    self._count_recent()
                     return Transition.RAISE
-                self._count_recent()
         if self.active and self._evidence >= self._clear_count:
             self.active = False
             self._forgive()

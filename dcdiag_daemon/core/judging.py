@@ -47,6 +47,12 @@ def plan_conditions(conditions: PlanConditions, planned: np.ndarray) -> np.ndarr
     return np.left_shift(1, (direction * MOTIONS + motion) * conditions.bands + band).astype(np.int64)
 
 
+def judgement_conditions(plan: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """The condition of each judged step's eq. 19 judgement, as the live detector gives it: the plan's
+    (``plan`` from ``plan_conditions``), every condition (ANY_CONDITION) where the drive stalled (-inf)."""
+    return np.where(np.isneginf(values), ANY_CONDITION, plan)
+
+
 def window_counts(below: np.ndarray, window: int) -> np.ndarray:
     """Element j: how many of below[max(0, j - window + 1) : j + 1] are True."""
     c = np.concatenate((np.zeros(window, dtype=np.int64), np.cumsum(below, dtype=np.int64)))
@@ -127,5 +133,5 @@ def raise_times(criterion: Criterion, settings: DecisionSettings, time: np.ndarr
     judged, values = judge(criterion, speed, planned)
     t = np.asarray(time)[judged]
     raised, cleared = debounce(values[judged] <= criterion.gamma, settings,
-                               plan_conditions(conditions, planned)[judged])
+                               judgement_conditions(plan_conditions(conditions, planned)[judged], values[judged]))
     return t[raised], t[cleared]

@@ -358,11 +358,10 @@ def judge_log(d: Daemon, log: str, tag: str) -> dict:
 def settle(d: Daemon, tag: str) -> list[dict]:
     """Play the healthy log until no judged fault is active (five times at most).
 
-    A clear takes 200 good steps in a row, and on this VM the host may stall
-    canplayer for more than 1.5 steps even within a burst (a gap in the
-    frames' timestamps, which resets the count): the clear the faulty log
-    would bring by itself may then not come.  A healthy drive brings it, and
-    the phases after start clean.
+    A clear takes evidence from the plan's conditions the fault showed in
+    (core.decision): the faulty log, whose jam is released in the ramp to
+    the rapid return, does not bring its feed again, where the jam held the
+    shaft.  A healthy drive brings it, and the phases after start clean.
     """
     plays = []
     for n in range(5):

@@ -9,7 +9,10 @@ a deviation of the drive from its plan (a lag under an overload, an offset
 of the speed reading) weighs in inverse proportion to the speed: a speed
 offset fails half the ramps' steps below a quarter of the nominal speed and
 few above half of it, and those few passes above are no evidence that it is
-gone.
+gone.  A stalled step (a drive commanded to move that does not: a jam that
+holds it, a speed reading lost) is a failure of every condition
+(``ANY_CONDITION``): a stalled drive would stall in any motion the plan
+asks, and one that follows its plan anywhere has shown that it moves again.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from __future__ import annotations
 from typing import Final
 
 from ..criterion import Criterion, Verdict
-from ..decision import FaultKind, Judgement, PlanConditions
+from ..decision import ANY_CONDITION, FaultKind, Judgement, PlanConditions
 from ..estimator import StateEstimator
 from ..profile import DriveProfile
 from ..sample import Sample
@@ -25,6 +28,7 @@ from . import Detector
 
 REASONS: Final = tuple(v.name.lower() for v in Verdict)  # by Verdict value: a tuple index, cheaper per step than a dict
 _JUDGED: Final = tuple(v.judged for v in Verdict)
+_STALLED: Final = Verdict.STALLED
 
 
 def eq19_conditions(profile: DriveProfile) -> PlanConditions:
@@ -56,6 +60,8 @@ class IdentifiabilityDetector(Detector):
         self._planned_before = planned
         if not _JUDGED[verdict]:
             return Judgement(None, value, REASONS[verdict])
+        if verdict is _STALLED:
+            return Judgement(False, value, REASONS[verdict], ANY_CONDITION)
         condition = self._conditions.of(planned if before is None else before, planned)
         return Judgement(value > self._gamma, value, REASONS[verdict], condition)
 
