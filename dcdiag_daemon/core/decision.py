@@ -15,8 +15,9 @@ show.  Each judgement names the operating condition of its step as one bit
 of an int (``condition``; the detector says which: for eq. 19, the
 residual, the limits and the cause kinds the plan's direction, motion and
 speed octave, ``PlanConditions``; for the measuring system the direction
-and quarter of the nominal speed the angle moved at).  What a pass in a condition proves
-depends on how the fault showed there while it was held: an overload that
+and quarter of the nominal speed the angle moved at).  What a pass in a
+condition proves depends on how the fault showed there while it was held:
+an overload that
 fails every step of the ramps' slowest octave proves itself gone by passing
 there, and a speed-gain fault that fails 1 step in 10 at the feed speed (the
 window still holding the ramp before it) proves little by passing at the
@@ -55,9 +56,9 @@ A judgement of several bits counts in each; ``ANY_CONDITION`` (every bit,
 the default) in all: that of a detector that tells none, and eq. 19's of a
 drive commanded to move that does not (stalled), which any motion of the
 plan would show again, so that a pass in any condition is evidence that the
-stall is over.  A fault active without a failure seen
-(carried over a restart) counts every pass of a condition other than 0 as
-one.  A gap in the steps forgets the window, not the counts nor the evidence.
+stall is over.  A fault active without a failure seen (carried over a
+restart) counts every pass of a condition other than 0 as one.  A gap in
+the steps forgets the window, not the counts nor the evidence.
 """
 
 from __future__ import annotations
