@@ -143,22 +143,15 @@ def test_a_canopen_master_holds_the_daemons_active_faults_through_overlaps_repea
             until = time.time()
             live.stop()
             time.sleep(0.1)
-            # the changes, as the daemon made them: node 2's eq. 19 raised and cleared while node 1's stood,
-            # the bus raised and cleared, node 1's eq. 19 cleared last.  Beside eq. 19 each stall raises the
-            # residual, which stays: the plan holds 100 rad/s throughout, and the windows that fit the model
-            # after a stall are in the stretch of the plan it failed in, no evidence that it is gone
-            # (core.decision, core.detectors.residual; before issue 12 item 5 they cleared it)
-            eq19 = int(FaultKind.UNIDENTIFIABLE)
-            states = [active for _, active in truth.changes]
-            both = next(i for i, a in enumerate(states) if {(1, eq19), (2, eq19)} <= a)
-            assert any((1, eq19) in a and (2, eq19) not in a for a in states[both:])
-            assert not any(node for node, kind in states[-1] if kind == eq19)
-            assert {kind for _, kind in states[-1]} == {int(FaultKind.RESIDUAL)}
+            # the changes, as the daemon made them: node 2's faults raised and cleared while node 1's
+            # stood, the bus raised and cleared, node 1 cleared last (eq. 19, and beside it the residual)
+            states = [{node for node, _ in active} for _, active in truth.changes]
+            both = states.index({1, 2})
+            assert {1} in states[both:] and states[-1] == set()
             assert any((0, BUS) in active for _, active in truth.changes)
-            # the issue's case: with node 2 cleared, node 1 still stands in the master's list (three settled
-            # spans: node 2's eq. 19 cleared, the bus cleared, node 1's eq. 19 cleared)
-            assert assert_master_followed(master, truth, until) >= 3
-            assert master.listed() == truth.active
+            # the issue's case: with node 2 cleared, node 1 still stands in the master's list
+            assert assert_master_followed(master, truth, until) >= 4
+            assert master.listed() == set()
             # repeats went out (the list holds a repeat twice; the set is what a master acts on)
             assert len(master.node.emcy.log) > len(truth.changes) + 4
         finally:

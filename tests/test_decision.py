@@ -156,6 +156,20 @@ def test_a_fault_seen_in_ramps_clears_only_on_passing_ramps():
     assert feed(d, [good_ramp]) == [Transition.CLEAR]
 
 
+def test_a_pass_not_judged_afresh_is_no_evidence_and_shows_the_fault_in_its_share():
+    # a residual window that fits again while the estimator holds a jam's torque as a load
+    d = Debouncer(DecisionSettings(window=4, raise_count=2, clear_count=3))
+    bad, absorbed, good = Judgement(False, 0.0, "", CRUISE), Judgement(True, 0.0, "after a failure", CRUISE, False), \
+        Judgement(True, 0.0, "", CRUISE)
+    assert feed(d, [bad, bad]) == [None, Transition.RAISE]
+    assert feed(d, [absorbed] * 1000) == [None] * 1000  # no evidence, however many
+    # the share of failures: 2 + 1000 absorbed of 1002 steps; the passes afresh weigh 1002/1002, 1002/1003,
+    # 1002/1004 (each counts in the share after it is weighed): 2.998 < 3, and the fourth clears
+    assert feed(d, [good] * 4) == [None, None, None, Transition.CLEAR]
+    # had the absorbed passes counted as passes in the share (2 of 1002 failed), three passes would weigh
+    # 0.006 and the fault would clear only after some 3,000 of them
+
+
 def test_a_fault_seen_in_one_condition_stays_raised_through_passes_in_another_and_clears_where_it_shows():
     # issue 12 item 5: a fault at the feed speed (FEED) that a rapid (RAPID) and the ramps between
     # (RAMP) do not show; a window of 10, 5 to raise, 20 to clear

@@ -79,31 +79,42 @@ def test_a_missing_reading_starts_the_window_afresh():
     assert detector.judge(after).reason == "filling"
 
 
-def test_a_pass_after_a_failure_in_the_same_stretch_of_the_plan_is_not_judged_afresh():
-    # the innovations set by hand: the estimator only carries them.  x axis: nominal 150 rad/s, omega_min 8:
-    # a steady plan at 100 rad/s is bit 0 (steady, at or above 75), at 30 rad/s bit 2 (steady, 18.75 to 37.5)
+def test_a_pass_after_a_failure_in_the_same_stretch_of_the_plan_is_not_judged_afresh_until_the_load_is_back():
+    # the innovations and the load estimate set by hand: the estimator only carries them.  x axis: nominal
+    # 150 rad/s, omega_min 8: a steady plan at 100 rad/s is bit 0 (steady, at or above 75), at 30 rad/s bit 2
+    # (steady, 18.75 to 37.5)
     profile = replace(load_profile(DRIVES / "x-axis.yaml"), frames=None)
     estimator = StateEstimator(profile)
     detector = ResidualDetector(profile, estimator)
     threshold = chi_square_quantile(3 * WINDOW, FALSE_ALARM_SIGMAS)
+    estimator._p33 = 0.01  # sigma of M^ 0.1 N*m: 3 sigma of a difference of two is 3 * sqrt(0.02) = 0.42
 
-    def judge(nu_current, planned):
+    def judge(nu_current, planned, load=1.0):
         estimator.valid, estimator.nu_speed, estimator.nu_position = True, 0.0, 0.0
-        estimator.nu_current = nu_current
+        estimator.nu_current, estimator.load = nu_current, load
         return detector.judge(Sample(0.0, 0.0, planned, 0.0, planned, 0.0))
 
     out = [judge(1.0, 100.0) for _ in range(WINDOW)]  # a window sum of 50, far below the threshold (~255)
     assert out[-1].passed and out[-1].condition == 1 << 0
-    burst = judge(math.sqrt(2.0 * threshold), 100.0)  # one step's square twice the threshold: 50 windows fail
+    burst = judge(math.sqrt(2.0 * threshold), 100.0, load=3.0)  # one step's square twice the threshold
     assert not burst.passed and burst.condition == 1 << 0
-    out = [judge(0.0, 100.0) for _ in range(WINDOW)]
+    out = [judge(0.0, 100.0, load=3.0) for _ in range(WINDOW)]
     assert [j.passed for j in out] == [False] * (WINDOW - 1) + [True]
-    # the burst has left the window, the plan unchanged: the window fits again, as one does once the state
-    # estimator has learnt a jam's torque as a load; no evidence that the fault is gone
+    # the burst has left the window, the plan unchanged, M^ 2 N*m above its level before: the window fits
+    # again, as one does once the state estimator has learnt a jam's torque as a load; no evidence
     assert out[-1].condition == 1 << 0 and not out[-1].afresh and out[-1].reason == "after a failure"
-    # the plan slows to the feed: once the feed's steps carry the window's sum, a stretch of another condition
-    out = [judge(1.0, 30.0) for _ in range(WINDOW)]
+    assert not judge(0.0, 100.0, load=1.0 + 0.45).afresh  # 0.45 N*m off: still beyond 3 sigma
+    # the jam is gone, the filter gives the load back: the stretch ends, and stays ended when M^ moves again
+    assert judge(0.0, 100.0, load=1.0 + 0.4).afresh
+    assert judge(0.0, 100.0, load=3.0).afresh
+    # another failure, then the plan slows to the feed: once the feed's steps carry the window's sum, a
+    # stretch of another condition, judged afresh whatever the load
+    assert not judge(math.sqrt(2.0 * threshold), 100.0, load=3.0).passed
+    out = [judge(0.0, 100.0, load=5.0) for _ in range(WINDOW)]
+    assert out[-1].passed and not out[-1].afresh
+    out = [judge(1.0, 30.0, load=5.0) for _ in range(WINDOW)]
     assert all(j.passed for j in out)
     # the plan's step from 100 to 30 rad/s is slowing down (bit 2 * 6 + 2), and the window's whole sum
     assert out[0].condition == 1 << 14 and out[0].afresh
     assert out[-1].condition == 1 << 2 and out[-1].afresh
+

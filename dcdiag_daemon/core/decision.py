@@ -51,7 +51,7 @@ counted in the shares: a frozen reading agrees with anything that stands
 still; a cause detector's step on which another cause is named.  A pass
 not judged ``afresh`` (a residual window that passes after a failure in the
 same stretch of the plan, the mismatch absorbed by the state estimator, not
-gone) counts in its condition's share and is no evidence.
+gone) counts in its condition's share as a failure, and is no evidence.
 A judgement of several bits counts in each; ``ANY_CONDITION`` (every bit,
 the default) in all: that of a detector that tells none, and eq. 19's of a
 drive commanded to move that does not (stalled), which any motion of the
@@ -120,8 +120,8 @@ class Judgement:
 
     ``afresh`` False: a pass that the detector's memory ties to an earlier
     failure (a residual window after a failure in the same stretch of the
-    plan): it counts in its condition's share, as a step judged while the
-    fault was held, and is no evidence that the fault is gone.
+    plan): it counts in its condition's share as a step that showed the
+    fault, and is no evidence that the fault is gone.
 
     A plain class, as ``Sample`` is and for the same reason: every detector
     makes one a step.
@@ -318,7 +318,9 @@ class Debouncer:
             if self.active:
                 if judgement.afresh:
                     self._evidence += self.weight(condition)  # before its own step counts in the shares
-                self._note(condition, False)
+                    self._note(condition, False)
+                else:  # the fault held, absorbed: a step that shows it
+                    self._note(condition, True)
         else:
             self._failures += 1
             if self.active:

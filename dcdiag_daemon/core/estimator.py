@@ -132,6 +132,11 @@ class StateEstimator:
         self.valid = False
         self.nu_current = self.nu_speed = self.nu_position = math.nan
 
+    @property
+    def load_variance(self) -> float:
+        """The variance of the load estimate M^ (the covariance's last diagonal entry)."""
+        return self._p33
+
     def update(self, sample: Sample) -> bool:
         """Predict from the last step with its voltage, correct with this step's readings; True if valid."""
         i_y, w_y, phi_y = sample.current, sample.speed, sample.position

@@ -368,15 +368,14 @@ def test_the_logs_are_what_they_claim(run):
     sim = run["_simulated"]
     assert expected_transitions(sim["healthy"]) == []
     # a held shaft leaves the drive's model too: residual beside eq. 19; and its torque is an overload, the
-    # cause named (load).  Each clears only on evidence gathered where it showed (core.decision): the
-    # residual's windows that fit the model again while the shaft is held (the state estimator learns the
-    # jam as a load) are no evidence, and the stretches of the plan it failed in do not come again in these
-    # logs; eq. 19 clears in the short log, whose jam ends in the feed it held (the feed's passes after
-    # it), not in the faulty one, released in the ramp to the rapid return, the feed not played again
-    assert sorted(expected_transitions(sim["faulty"])) == [("RAISE", "load"), ("RAISE", "residual"),
-                                                           ("RAISE", "unidentifiable")]
-    assert sorted(expected_transitions(sim["short"])) == [("CLEAR", "unidentifiable"), ("RAISE", "load"),
-                                                          ("RAISE", "residual"), ("RAISE", "unidentifiable")]
+    # cause named (load).  Each clears only on evidence gathered where it showed (core.decision): eq. 19's
+    # stalled steps fail every condition, and the motion after the jam clears it; the residual's windows
+    # that fit the model again while the shaft is held (the state estimator learns the jam as a load, its
+    # M^ off the level before) are no evidence, and the feed it failed in does not come again in these logs;
+    # the load clears only on evidence from excited motion that it is gone, seconds of it
+    for name in ("faulty", "short"):
+        assert sorted(expected_transitions(sim[name])) == [("CLEAR", "unidentifiable"), ("RAISE", "load"),
+                                                           ("RAISE", "residual"), ("RAISE", "unidentifiable")]
 
 
 def test_every_play_is_judged_as_replay_judges_its_capture(run):

@@ -27,15 +27,19 @@ and drowns in the model's tolerances at speed.
 
 A pass after a failure, the plan's condition the same since, is not judged
 afresh (``Judgement.afresh``: it counts in its condition's share of failures
-and is no evidence that the fault is gone).  The state estimator absorbs a
-mismatch that stays (a jam's torque is a load it learns within a few
-windows; the drift of a position gain fault at a feed is within its process
-noise): a fault that fails the first windows of a stretch of one condition
-and passes the rest has not been shown gone there, and shows there in the
-share it fails; one gone in the middle of a stretch shows it in the next
-stretch of a condition it failed in.  A stretch is the run of judgements of
-one condition; a change of condition, or a window that starts afresh, ends
-it.
+and is no evidence that the fault is gone) while the load estimate M^ has not
+come back to where it was before the failure (at the oldest step of the
+window that failed first).  The state
+estimator absorbs a mismatch that stays as a load (a jam's torque within a
+few steps, its random walk being LOAD_STEP_SHARE of the stall torque a step):
+the windows after it fit the model again with M^ elsewhere, and are no
+evidence that the jam is gone; once it is gone, the filter gives the load
+back, and M^ within LOAD_RETURN_SIGMAS of its level before (the two
+estimates' variances added) ends the stretch of the failure.  A stretch is
+the run of judgements of one condition; a change of condition, a window that
+starts afresh, or the load's return ends it.  A mismatch the filter does not
+take for a load (the drift of a position gain fault at a feed, within its
+process noise) leaves M^ where it was, and its passes are judged afresh.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ from . import Detector
 WINDOW: Final = 50  # steps whose squared innovations are summed
 FALSE_ALARM_SIGMAS: Final = 6.0  # the quantile: a standard normal exceeds 6 with probability 1e-9
 CHANNELS: Final = 3
+LOAD_RETURN_SIGMAS: Final = 3.0  # M^ this close to its level before a failure: the load is back
 
 UNESTIMATED: Final = Judgement(None, math.nan, "not estimated")
 FILLING: Final = Judgement(None, math.nan, "filling")
@@ -76,12 +81,17 @@ class ResidualDetector(Detector):
         self._ring_conditions: list[int] = [0] * WINDOW  # each step's plan condition (bit number)
         self._condition_sums: list[float] = [0.0] * self._condition_count  # the window's sum, by plan condition
         self._failed_in = -1  # the condition (bit number) of the stretch in which the last failure came; -1 none
+        # M^ and its variance at each step of the window: the oldest, at a first failure, is the level before it
+        self._ring_loads: list[float] = [math.nan] * WINDOW
+        self._ring_load_variances: list[float] = [math.nan] * WINDOW
+        self._load_before = self._load_variance_before = math.nan
         self.reset()
 
     def reset(self) -> None:
         self._next = self._count = self._since_resum = 0
         self._sum = 0.0
         self._failed_in = -1
+        self._load_before = self._load_variance_before = math.nan
         self._planned_before = math.nan  # omega*(k), from the step before
         sums = self._condition_sums
         for c in range(self._condition_count):
@@ -104,6 +114,8 @@ class ResidualDetector(Detector):
         else:
             self._count += 1
         ring[slot], conditions[slot] = step, condition
+        load, variance = e.load, e.load_variance
+        self._ring_loads[slot], self._ring_load_variances[slot] = load, variance
         self._sum += step
         sums[condition] = sums[condition] + step
         self._next = slot + 1 if slot + 1 < WINDOW else 0
@@ -117,10 +129,18 @@ class ResidualDetector(Detector):
         if heaviest != self._failed_in:  # a stretch of another condition
             self._failed_in = -1
         if value > 1.0:
+            if self._failed_in < 0:  # the stretch's first failure: M^ at the window's oldest step, before it
+                oldest = self._next
+                self._load_before = self._ring_loads[oldest]
+                self._load_variance_before = self._ring_load_variances[oldest]
             self._failed_in = heaviest
             return Judgement(False, value, "", 1 << heaviest)
         if self._failed_in >= 0:
-            return Judgement(True, value, "after a failure", 1 << heaviest, False)
+            moved = load - self._load_before
+            # with no level before the failure (nan), the comparison is false: the stretch is not held
+            if moved * moved > LOAD_RETURN_SIGMAS * LOAD_RETURN_SIGMAS * (variance + self._load_variance_before):
+                return Judgement(True, value, "after a failure", 1 << heaviest, False)
+            self._failed_in = -1
         return Judgement(True, value, "", 1 << heaviest)
 
     def _resum(self) -> None:
