@@ -118,3 +118,28 @@ def test_a_pass_after_a_failure_in_the_same_stretch_of_the_plan_is_not_judged_af
     assert out[0].condition == 1 << 14 and out[0].afresh
     assert out[-1].condition == 1 << 2 and out[-1].afresh
 
+
+def test_the_condition_named_is_that_whose_steps_carry_the_most_of_the_window():
+    # against a plain count over the window: random innovations on a plan that steps between speeds in runs
+    from dcdiag_daemon.core.decision import PlanConditions
+
+    profile = replace(load_profile(DRIVES / "x-axis.yaml"), frames=None)
+    estimator = StateEstimator(profile)
+    detector = ResidualDetector(profile, estimator)
+    conditions = PlanConditions(profile)
+    rng = np.random.default_rng(4)
+    plan = np.repeat(rng.choice([0.0, 5.0, 30.0, -30.0, 100.0, -150.0], size=200), rng.integers(1, 40, size=200))
+    steps, named = [], []
+    for k, planned in enumerate(plan):
+        nu = rng.normal(size=3) * rng.choice([1.0, 3.0])
+        estimator.valid, estimator.load = True, 0.0
+        estimator.nu_current, estimator.nu_speed, estimator.nu_position = nu
+        judgement = detector.judge(Sample(k * 1e-3, 0.0, planned, 0.0, planned, 0.0))
+        steps.append((conditions.index(plan[k - 1] if k else planned, planned), float(nu @ nu)))
+        if k >= WINDOW - 1:
+            sums: dict[int, float] = {}
+            for c, square in steps[-WINDOW:]:
+                sums[c] = sums.get(c, 0.0) + square
+            named.append((judgement.condition, 1 << max(sums, key=sums.get)))
+    assert len(named) > 3000 and len({n for n, _ in named}) >= 5
+    assert [n for n, _ in named] == [m for _, m in named]

@@ -85,12 +85,14 @@ class ResidualDetector(Detector):
         self._ring_loads: list[float] = [math.nan] * WINDOW
         self._ring_load_variances: list[float] = [math.nan] * WINDOW
         self._load_before = self._load_variance_before = math.nan
+        self._heaviest = 0  # the condition whose steps carry the largest share of the window's sum
         self.reset()
 
     def reset(self) -> None:
         self._next = self._count = self._since_resum = 0
         self._sum = 0.0
         self._failed_in = -1
+        self._heaviest = 0
         self._load_before = self._load_variance_before = math.nan
         self._planned_before = math.nan  # omega*(k), from the step before
         sums = self._condition_sums
@@ -107,10 +109,12 @@ class ResidualDetector(Detector):
             return UNESTIMATED
         ring, slot, conditions, sums = self._ring, self._next, self._ring_conditions, self._condition_sums
         condition = self._conditions.index(planned if math.isnan(before) else before, planned)
+        heaviest, lightened = self._heaviest, False
         if self._count == WINDOW:
             self._sum -= ring[slot]
             old = conditions[slot]
             sums[old] = sums[old] - ring[slot]
+            lightened = old == heaviest
         else:
             self._count += 1
         ring[slot], conditions[slot] = step, condition
@@ -119,13 +123,20 @@ class ResidualDetector(Detector):
         self._sum += step
         sums[condition] = sums[condition] + step
         self._next = slot + 1 if slot + 1 < WINDOW else 0
+        # the heaviest kept step by step: only one that lost a step and holds no more than half may have been
+        # passed by another, and only then are the conditions looked through
+        if sums[condition] > sums[heaviest]:
+            heaviest = condition
+        if lightened and 2.0 * sums[heaviest] <= self._sum:
+            heaviest = self._heaviest_condition()
         self._since_resum += 1
         if self._since_resum >= WINDOW:  # running sums drift: add them up afresh now and then
             self._resum()
+            heaviest = self._heaviest_condition()
+        self._heaviest = heaviest
         if self._count < WINDOW:
             return FILLING
         value = self._sum * self._inverse_threshold
-        heaviest = self._heaviest_condition()
         if heaviest != self._failed_in:  # a stretch of another condition
             self._failed_in = -1
         if value > 1.0:
