@@ -134,9 +134,11 @@ def _margin(d: DriveStatus, now: float) -> Text:
 def _last_fault(d: DriveStatus, now: float) -> Text:
     if not d.last_fault:
         return Text(DASH)
-    style = "" if d.last_fault.endswith("cleared") else BAD
+    cleared = d.last_fault.endswith("cleared")
+    style = "" if cleared else BAD
     when = "" if d.last_fault_time is None else " " + ago(now - d.last_fault_time)
-    cause = Text(f" ({d.cause})", BAD) if d.cause else Text("")
+    # the cause is that of the faults still active: after a clear, of another fault than the one cleared
+    cause = Text(f" ({'still active: ' if cleared else ''}{d.cause})", BAD) if d.cause else Text("")
     return Text(d.last_fault, style) + cause + Text(when, "dim")
 
 

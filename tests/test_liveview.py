@@ -236,6 +236,17 @@ def narrow():
     return text_of(render(snapshot(EIGHT, EVENTS)), 80)
 
 
+def test_a_cause_beside_a_clear_is_said_to_be_of_a_fault_still_active():
+    # the y axis's jam: the residual cleared, the overload it named still raised
+    jammed = drive("y-axis", 2, "load", active=("load",), last_fault="residual cleared", last_fault_time=T,
+                   cause="overload: load 16.5 N*m")
+    text = " ".join(text_of(render(snapshot((jammed,))), 160).split())
+    assert "residual cleared (still active: overload: load 16.5 N*m)" in text
+    raised = drive("y-axis", 2, "load", active=("load",), last_fault="load", last_fault_time=T,
+                   cause="overload: load 16.5 N*m")
+    assert "load (overload: load 16.5 N*m)" in " ".join(text_of(render(snapshot((raised,))), 160).split())
+
+
 def test_narrow_view_fits_80_columns(narrow):
     assert max(len(line) for line in narrow.splitlines()) <= 80
 
