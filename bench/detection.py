@@ -60,7 +60,7 @@ from dcdiag_daemon.core.decision import FaultKind, Transition
 from dcdiag_daemon.core.diagnosis import DriveDiagnosis, FaultEvent
 from dcdiag_daemon.core.estimator import Resolution
 from dcdiag_daemon.core.fault_cases import FaultCase
-from dcdiag_daemon.core.parameters import KE_INDEX, KFR_J_INDEX, KM_J_INDEX, R_INDEX
+from dcdiag_daemon.core.parameters import drive_parameters
 from dcdiag_daemon.core.profile import DriveProfile, MotorParameters
 from dcdiag_daemon.core.sample import Sample
 from dcdiag_daemon.core.simulator import DriveSimulator
@@ -235,17 +235,9 @@ def resolution_of(profile: DriveProfile) -> dict[str, float]:
 
 
 def _estimates(diagnosis: DriveDiagnosis) -> dict[str, float]:
-    """The daemon's fast estimates: R and kE from the electrical fit; J = kM / (kM/J) and kfr = (kfr/J) * J
-    from the mechanical one, with kM = kE (the electrical fit's)."""
-    e, m = diagnosis.electrical, diagnosis.mechanical
-    if e is None:
-        return {}
-    kE = e.fast.theta[KE_INDEX]
-    out = {"R": e.fast.theta[R_INDEX], "kE": kE}
-    if m is not None:
-        J = kE / m.fast.theta[KM_J_INDEX]
-        out.update({"kfr": m.fast.theta[KFR_J_INDEX] * J, "J": J})
-    return out
+    """The daemon's fast estimates (``drive_parameters``): R, kE, J, kfr and the load."""
+    e = diagnosis.electrical
+    return {} if e is None else drive_parameters(e, diagnosis.mechanical)
 
 
 def judge_task(task: Task) -> list[Outcome]:
@@ -289,7 +281,7 @@ def judge_task(task: Task) -> list[Outcome]:
             if task.trajectory == "cnc" and not estimated[r] and times[-1] + step >= ESTIMATE_AT - 0.5 * step:
                 truth = task.specs[r].motor
                 estimated[r] = {name: value / getattr(truth, name) - 1.0
-                                for name, value in _estimates(diagnosis).items()}
+                                for name, value in _estimates(diagnosis).items() if name in ESTIMATE_TARGETS}
         done += k
     out = []
     for r, spec in enumerate(task.specs):

@@ -37,7 +37,11 @@ def test_columns(traced):
     _, rows, _, _ = traced
     assert list(rows[0]) == list(STEP_COLUMNS) + ["unidentifiable", "measuring_system", "limit_exceeded", "residual",
                                                     "resistance", "flux", "friction", "inertia", "load",
-                                                    "current_sensor", "speed_sensor", "position_sensor"]
+                                                    "current_sensor", "speed_sensor", "position_sensor",
+                                                    # the parameter each cause kind is about, as the online
+                                                    # estimates have it (nan until their fit has a level)
+                                                    "resistance.R", "flux.kE", "friction.kfr", "inertia.J",
+                                                    "load.M"]
 
 
 def test_rows_agree_with_the_report(traced):
@@ -111,6 +115,6 @@ def test_a_new_detector_gets_its_columns(tmp_path):
         trace.observe()
         trace.observe()  # the same step: no second row
     rows = list(csv.DictReader(out.open()))
-    assert list(rows[0])[-3:] == ["no_data", "no_data.R", "no_data.J"]
+    assert "no_data" in rows[0] and list(rows[0])[-2:] == ["no_data.R", "no_data.J"]
     assert [(r["time"], r["verdict"], r["no_data"], r["no_data.R"], r["no_data.J"]) for r in rows] == \
         [("0.5", "standstill", "0.25", "1.5", "")]

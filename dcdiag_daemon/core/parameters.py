@@ -383,3 +383,18 @@ class MechanicalEstimate(ParameterEstimate):
         j = flux / a
         sd = sqrt(max(fast.covariance[LOAD_INDEX][LOAD_INDEX], 0.0) * _inflation(fast))
         return c * j, sd * abs(j)
+
+
+def drive_parameters(electrical: ElectricalEstimate, mechanical: MechanicalEstimate | None) -> dict[str, float]:
+    """The drive as the fast fits have it: R and kE (= kM) from the electrical fit; J = kM / (kM/J),
+    kfr = (kfr/J) * J and the load M (``load_torque``) from the mechanical one, with kM = kE (the electrical
+    fit's)."""
+    kE = electrical.fast.theta[KE_INDEX]
+    out = {"R": electrical.fast.theta[R_INDEX], "kE": kE}
+    if mechanical is not None:
+        a = mechanical.fast.theta[KM_J_INDEX]
+        J = kE / a if a > 0.0 else math.nan
+        out["J"] = J
+        out["kfr"] = mechanical.fast.theta[KFR_J_INDEX] * J
+        out["M"] = mechanical.load_torque(kE)[0]
+    return out

@@ -22,10 +22,11 @@ its uncertainty.
 from __future__ import annotations
 
 import math
-from typing import Final
+from typing import ClassVar, Final
 
 from ..decision import FaultKind, Judgement, PlanConditions
 from ..isolation import Isolation
+from ..parameters import drive_parameters
 from ..profile import DriveProfile
 from ..sample import Sample
 from . import Detector
@@ -34,7 +35,15 @@ NO_EVIDENCE: Final = Judgement(None, math.nan, "not excited")
 
 
 class CauseDetector(Detector):
-    """Judges whether ``isolation`` names this detector's kind; the diagnosis updates it before."""
+    """Judges whether ``isolation`` names this detector's kind; the diagnosis updates it before.
+
+    ``estimates()`` holds the parameter its kind is about (``parameter``, one
+    of ``drive_parameters``), as the fast fits have it, nan until that fit
+    has a level: what the live view shows as the drive's drift within its
+    bands, and the trace draws.
+    """
+
+    parameter: ClassVar[str] = ""
 
     def __init__(self, profile: DriveProfile, isolation: Isolation):
         self._isolation = isolation
@@ -63,25 +72,39 @@ class CauseDetector(Detector):
     def cause(self) -> str:
         return self._isolation.cause()
 
+    def estimates(self) -> dict[str, float]:
+        name = self.parameter
+        if not name:
+            return {}
+        iso = self._isolation
+        electrical, mechanical = iso.electrical, iso.mechanical
+        settled = electrical.settled and (name in ("R", "kE") or mechanical.settled)
+        return {name: drive_parameters(electrical, mechanical)[name] if settled else math.nan}
+
 
 class ResistanceChangeDetector(CauseDetector):
     kind = FaultKind.RESISTANCE
+    parameter = "R"
 
 
 class FluxChangeDetector(CauseDetector):
     kind = FaultKind.FLUX
+    parameter = "kE"
 
 
 class FrictionChangeDetector(CauseDetector):
     kind = FaultKind.FRICTION
+    parameter = "kfr"
 
 
 class InertiaChangeDetector(CauseDetector):
     kind = FaultKind.INERTIA
+    parameter = "J"
 
 
 class LoadDetector(CauseDetector):
     kind = FaultKind.LOAD
+    parameter = "M"
 
 
 class CurrentSensorDetector(CauseDetector):
