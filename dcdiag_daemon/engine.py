@@ -32,7 +32,7 @@ from .freeze.capture import BUS
 from .freeze.recorder import FreezeRecorder
 from .history import CLEAR, RAISE, FaultHistory, HistoryRecord, utc_timestamp
 from .pipeline import Drive, Pipeline
-from .status import EventLine, Snapshot, StatusTracker, describe_event
+from .status import EventLine, Snapshot, StatusTracker, describe_event, drift_of
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +67,8 @@ class HistoryWriter(Observer):
             action=RAISE if event.transition is Transition.RAISE else CLEAR,
             metric=event.value, message=describe_event(drive.profile, event)[1],
             cause=(event.cause or None) if event.transition is Transition.RAISE else None,
-            freeze=drive.freeze_file if event.transition is Transition.RAISE else None))
+            freeze=drive.freeze_file if event.transition is Transition.RAISE else None,
+            drift={k: v for k, v in drift_of(drive.profile, drive.estimates).items() if math.isfinite(v)} or None))
 
     def on_bus_fault(self, bus: str, event: FaultEvent, freeze: str | None, message: str, now: float) -> None:
         """The bus is recorded as a drive named after its interface, node id 0 (the alarm's DriveId)."""

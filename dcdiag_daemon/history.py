@@ -28,7 +28,10 @@ here)::
 is recorded under the interface's name, ``can0``, and node id 0); ``metric`` is the value of the step
 that decided the event (for ``unidentifiable`` its eq. 19 value; null where
 that is -inf, a stalled drive); ``message`` is the line the journal shows;
-``cause`` and ``freeze`` may be missing (lines written before they were).
+``drift`` is the drive's R, kE, J and kfr against its profile at the event
+(``{"R": 0.121, "kE": -0.002, "J": 0.03, "kfr": 0.4}``), those the online
+estimates know; ``cause``, ``freeze`` and ``drift`` may be missing (lines
+written before they were).
 The caller supplies the wall-clock timestamp; nothing here reads a clock.
 """
 
@@ -96,7 +99,9 @@ class HistoryRecord:
     infinity: a non-finite metric is stored, and read back, as None);
     ``message`` is free text for people; ``cause`` what the detectors name as
     the cause, where they name one; ``freeze`` the raise's freeze-frame file,
-    relative to the state directory, where one is kept.
+    relative to the state directory, where one is kept; ``drift`` the
+    drive's parameters against its profile at the event (``status.drift_of``:
+    ``{"R": 0.12}`` for R 12 % above the profile's), those known, or None.
     """
 
     timestamp: str
@@ -108,6 +113,7 @@ class HistoryRecord:
     message: str
     cause: str | None = None
     freeze: str | None = None
+    drift: dict[str, float] | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.timestamp, str):
@@ -119,6 +125,10 @@ class HistoryRecord:
         for name in ("cause", "freeze"):
             if getattr(self, name) is not None and not isinstance(getattr(self, name), str):
                 raise TypeError(f"{name} must be a string or None, got {getattr(self, name)!r}")
+        if self.drift is not None and not (isinstance(self.drift, dict) and all(
+                isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                for k, v in self.drift.items())):
+            raise TypeError(f"drift must be None or names with finite numbers, got {self.drift!r}")
         if (isinstance(self.node_id, bool) or not isinstance(self.node_id, int)
                 or self.node_id < 0):
             raise ValueError(f"node_id must be a non-negative integer, got {self.node_id!r}")
@@ -149,6 +159,7 @@ class HistoryRecord:
             message=data["message"],
             cause=data.get("cause"),
             freeze=data.get("freeze"),
+            drift=data.get("drift"),
         )
 
 

@@ -4,7 +4,8 @@
 reads a :class:`~dcdiag_daemon.status.Snapshot` and nothing else, no clock, no
 bus, no terminal.  What it returns lays itself out for the width it is given
 when printed: the columns of least diagnostic value go first where the width
-is short (position, gamma, det A~, steps/s, node id, omega*, omega, current),
+is short (the drift of R, kE and J against the profile, position, gamma,
+det A~, steps/s, node id, omega*, omega, current),
 so at 120 columns and drive names up to 8 characters all but the position
 show (the criterion does not use it; 127 columns show it too), and at 80 a
 drive's name, node id, state, eq. 19 value, margin, sparkline and last fault.
@@ -142,6 +143,17 @@ def _last_fault(d: DriveStatus, now: float) -> Text:
     return Text(d.last_fault, style) + cause + Text(when, "dim")
 
 
+DRIFT_SHOWN = ("R", "kE", "J")  # the online kfr is not yet within its target (docs/detection.md): not shown
+
+
+def _drift(d: DriveStatus, now: float) -> Text:
+    """R, kE and J as the online estimates have them against the profile's values, in %: a trend, no alarm."""
+    values = [d.drift.get(name, math.nan) for name in DRIFT_SHOWN]
+    if all(math.isnan(v) for v in values):
+        return Text(DASH)
+    return Text(" ".join(number(100.0 * v, "+.0f") for v in values))
+
+
 def _num(field: str, spec: str) -> Callable[[DriveStatus, float], Text]:
     return lambda d, now: Text(number(getattr(d, field), spec))
 
@@ -162,6 +174,7 @@ def _columns(drives: Sequence[DriveStatus]) -> list[_Column]:
         _Column("margin", 7, 90, _margin),
         _Column("eq. 19\ntrend", 0, 85, None, "left"),  # the sparkline, in the width left over
         _Column("steps\n/s", 5, 40, _num("steps_per_s", ".0f")),
+        _Column("drift %\nR kE J", 10, 15, _drift),
         _Column("last fault", 23, 70, _last_fault, "left", wrap=True, grow=False),
     ]
 

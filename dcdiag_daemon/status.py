@@ -56,6 +56,7 @@ class DriveStatus:
     minimum: float = math.nan  # the least eq. 19 value judged since the start
     detectors: dict[str, float] = field(default_factory=dict)  # each detector's statistic of the last step, by kind
     estimates: dict[str, float] = field(default_factory=dict)  # what the detectors estimate of the drive, KIND/NAME
+    drift: dict[str, float] = field(default_factory=dict)  # those of the motor's parameters against the profile's
     cause: str = ""  # what the detectors named as the cause of its active faults ("" where none)
 
     @property
@@ -175,8 +176,21 @@ def _drive_status(drive: DriveView, history: _DriveHistory) -> DriveStatus:
         minimum=drive.minimum if drive.steps_judged else nan,
         detectors=dict(drive.statistics),
         estimates=dict(drive.estimates),
+        drift=drift_of(p, drive.estimates),
         cause=drive.cause,
     )
+
+
+def drift_of(p: DriveProfile, estimates: dict[str, float]) -> dict[str, float]:
+    """NAME -> estimate / nominal - 1 of each estimate ``KIND/NAME`` that is one of the motor's parameters
+    (R, kE, J, kfr; not the load): where the drive stands within its tolerance bands, a trend as it moves."""
+    drift = {}
+    for key, value in estimates.items():
+        name = key.rpartition("/")[2]
+        nominal = getattr(p.motor, name, None)
+        if isinstance(nominal, float) and nominal:
+            drift[name] = value / nominal - 1.0
+    return drift
 
 
 def describe_event(p: DriveProfile, event: FaultEvent) -> tuple[int, str]:

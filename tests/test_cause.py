@@ -67,14 +67,24 @@ def test_the_history_record_and_the_status_name_the_cause(log, tmp_path):
     raises = [r for r in FaultHistory(tmp_path).recent(100) if r.action == "raise" and r.fault == "resistance"]
     assert len(raises) == 1
     assert_names_the_true_rise(raises[0].cause)
+    # the drift at the raise, read back from the file: R risen as the cause says, kE where it was
+    assert raises[0].drift["R"] == pytest.approx(float(R_RISE.search(raises[0].cause).group(3)) / PROFILE_R - 1.0,
+                                                 abs=0.02)
+    assert abs(raises[0].drift["kE"]) < 0.02
 
     snapshot = replay.engine.snapshot(replay.last)
     [drive] = snapshot.drives
     assert "resistance" in drive.active
     assert_names_the_true_rise(drive.cause)
+    # and the drive's drift against its profile (the simulated drive is the profile's, R x 1.2 from 10 s): R
+    # on its way to +20 %, as the cause says; kE unmoved; J within the campaign's +-15 %; the load no motor
+    # parameter (no nominal), among the estimates only
+    assert 0.05 < drive.drift["R"] <= 0.3 and abs(drive.drift["kE"]) < 0.02 and abs(drive.drift["J"]) < 0.15
+    assert drive.estimates["resistance/R"] == pytest.approx(PROFILE_R * (1.0 + drive.drift["R"]))
+    assert set(drive.drift) == {"R", "kE", "J", "kfr"} and "load/M" in drive.estimates
     # the status socket's JSON line and the MQTT metrics carry it
     again = Snapshot.from_dict(json.loads(json.dumps(snapshot.to_dict())))
-    assert again.drives[0].cause == drive.cause
+    assert again.drives[0].cause == drive.cause and again.drives[0].drift == drive.drift
     assert drive_metrics(drive, {})["cause"].value == drive.cause
 
 

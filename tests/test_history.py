@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import select
 import signal
@@ -59,7 +60,19 @@ def test_one_event_is_one_json_line_with_the_documented_fields(tmp_path):
         "message": "criterion above threshold",
         "cause": None,
         "freeze": None,
+        "drift": None,
     }
+
+
+def test_a_drift_is_kept_and_one_that_json_cannot_hold_is_refused(tmp_path):
+    with FaultHistory(tmp_path) as h:
+        h.append(HistoryRecord("2024-05-01T12:00:00.000Z", "x-axis", 3, "resistance", RAISE, 0.2, "R",
+                               drift={"R": 0.121, "kE": -0.002}))
+    [back] = FaultHistory(tmp_path).recent(1)
+    assert back.drift == {"R": 0.121, "kE": -0.002}
+    for bad in ({"R": math.nan}, {"R": "high"}, [0.1], {1: 0.1}):
+        with pytest.raises(TypeError, match="drift"):
+            HistoryRecord("2024-05-01T12:00:00.000Z", "x-axis", 3, "resistance", RAISE, 0.2, "R", drift=bad)
 
 
 def test_newline_in_a_message_does_not_split_the_record(tmp_path):
