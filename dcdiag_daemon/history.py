@@ -28,9 +28,9 @@ here)::
 is recorded under the interface's name, ``can0``, and node id 0); ``metric`` is the value of the step
 that decided the event (for ``unidentifiable`` its eq. 19 value; null where
 that is -inf, a stalled drive); ``message`` is the line the journal shows;
-``drift`` is the drive's R, kE, J and kfr against its profile at the event
-(``{"R": 0.121, "kE": -0.002, "J": 0.03, "kfr": 0.4}``), those the online
-estimates know; ``cause``, ``freeze`` and ``drift`` may be missing (lines
+``drift`` is the drive's R, kE and J against its profile at the event
+(``{"R": 0.121, "kE": -0.002, "J": 0.03}``), those the online estimates
+know; ``cause``, ``freeze`` and ``drift`` may be missing (lines
 written before they were).
 The caller supplies the wall-clock timestamp; nothing here reads a clock.
 """

@@ -27,7 +27,7 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
-from .status import DriveStatus, EventLine, Snapshot, clock_text, fleet_summary
+from .status import DRIFT_PARAMETERS, DriveStatus, EventLine, Snapshot, clock_text, fleet_summary
 
 DASH = "–"  # what a nan (no value) shows as
 SPARK_BLOCKS = "▁▂▃▄▅▆▇█"
@@ -143,12 +143,9 @@ def _last_fault(d: DriveStatus, now: float) -> Text:
     return Text(d.last_fault, style) + cause + Text(when, "dim")
 
 
-DRIFT_SHOWN = ("R", "kE", "J")  # the online kfr is not yet within its target (docs/detection.md): not shown
-
-
 def _drift(d: DriveStatus, now: float) -> Text:
     """R, kE and J as the online estimates have them against the profile's values, in %: a trend, no alarm."""
-    values = [d.drift.get(name, math.nan) for name in DRIFT_SHOWN]
+    values = [d.drift.get(name, math.nan) for name in DRIFT_PARAMETERS]
     if all(math.isnan(v) for v in values):
         return Text(DASH)
     return Text(" ".join(number(100.0 * v, "+.0f") for v in values))

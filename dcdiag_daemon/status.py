@@ -181,15 +181,19 @@ def _drive_status(drive: DriveView, history: _DriveHistory) -> DriveStatus:
     )
 
 
+DRIFT_PARAMETERS = ("R", "kE", "J")
+"""The motor's parameters whose drift is shown: the online kfr is not yet within its target (docs/detection.md;
+it can read below 0), and an operator would read it as the drive's."""
+
+
 def drift_of(p: DriveProfile, estimates: dict[str, float]) -> dict[str, float]:
-    """NAME -> estimate / nominal - 1 of each estimate ``KIND/NAME`` that is one of the motor's parameters
-    (R, kE, J, kfr; not the load): where the drive stands within its tolerance bands, a trend as it moves."""
+    """NAME -> estimate / nominal - 1 of each estimate ``KIND/NAME`` whose NAME is one of DRIFT_PARAMETERS:
+    where the drive stands within its tolerance bands, a trend as it moves."""
     drift = {}
     for key, value in estimates.items():
         name = key.rpartition("/")[2]
-        nominal = getattr(p.motor, name, None)
-        if isinstance(nominal, float) and nominal:
-            drift[name] = value / nominal - 1.0
+        if name in DRIFT_PARAMETERS:
+            drift[name] = value / getattr(p.motor, name) - 1.0
     return drift
 
 

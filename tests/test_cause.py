@@ -81,7 +81,7 @@ def test_the_history_record_and_the_status_name_the_cause(log, tmp_path):
     # parameter (no nominal), among the estimates only
     assert 0.05 < drive.drift["R"] <= 0.3 and abs(drive.drift["kE"]) < 0.02 and abs(drive.drift["J"]) < 0.15
     assert drive.estimates["resistance/R"] == pytest.approx(PROFILE_R * (1.0 + drive.drift["R"]))
-    assert set(drive.drift) == {"R", "kE", "J", "kfr"} and "load/M" in drive.estimates
+    assert set(drive.drift) == {"R", "kE", "J"} and {"friction/kfr", "load/M"} <= set(drive.estimates)
     # the status socket's JSON line and the MQTT metrics carry it
     again = Snapshot.from_dict(json.loads(json.dumps(snapshot.to_dict())))
     assert again.drives[0].cause == drive.cause and again.drives[0].drift == drive.drift

@@ -248,10 +248,9 @@ def test_a_cause_beside_a_clear_is_said_to_be_of_a_fault_still_active():
 
 
 def test_the_drift_of_r_ke_and_j_shows_in_percent_where_the_width_allows():
-    # R +10.4 % -> "+10", kE -0.2 % -> "-0", J unknown -> "–"; kfr's +90 % is not shown (not yet trustworthy)
-    warm = drive("x-axis", 1, "ok", drift={"R": 0.104, "kE": -0.002, "J": NAN, "kfr": 0.9})
-    wide_row = row(text_of(render(snapshot((warm,))), 160), "x-axis")
-    assert "+10 -0 –" in wide_row and "+90" not in wide_row
+    # R +10.4 % -> "+10", kE -0.2 % -> "-0", J unknown -> "–"
+    warm = drive("x-axis", 1, "ok", drift={"R": 0.104, "kE": -0.002, "J": NAN})
+    assert "+10 -0 –" in row(text_of(render(snapshot((warm,))), 160), "x-axis")
     assert "+10 -0" not in row(text_of(render(snapshot((warm,))), 80), "x-axis")  # the first column to go
 
 
