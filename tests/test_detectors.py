@@ -100,11 +100,11 @@ def test_a_cause_kinds_pass_is_evidence_only_where_the_isolation_names_no_cause(
 
     profile = make_profile()
     isolation = DriveDiagnosis(profile, 0.0).isolation
-    speed, angle = SpeedSensorDetector(profile, isolation), PositionSensorDetector(profile, isolation)
-    isolation.fresh, isolation.named, isolation.size = True, FaultKind.SPEED_SENSOR, 0.05
+    speed, angle = SpeedSensorDetector(isolation), PositionSensorDetector(isolation)
     steady_cruise = Sample(0.0, 1.0, 100.0, 0.0, 100.0, 30.0)  # 100 rad/s: steady, the octave from 75 (bit 0)
-    for detector in (speed, angle):
-        detector.judge(steady_cruise)
+    for _ in range(2):  # the step before and this one, with the measuring-system symptom: evidence
+        isolation.update(steady_cruise, True)
+    isolation.fresh, isolation.named, isolation.size = True, FaultKind.SPEED_SENSOR, 0.05
     j_speed, j_angle = speed.judge(steady_cruise), angle.judge(steady_cruise)
     assert not j_speed.passed and j_speed.condition == 1 << 0
     # the speed reading named: the estimates moved, no evidence that the angle is well, nor that it is not

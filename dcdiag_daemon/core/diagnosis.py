@@ -127,7 +127,7 @@ class DriveDiagnosis:
         carried_over = len(self.carried_over) > 0  # asked once: compiled, a set's truth is a generic call
         for i, detector in enumerate(self.detectors):
             if i == first_cause and isolation is not None:
-                isolation.update(sample.time, self._symptom >= 0 and debouncers[self._symptom].active)
+                isolation.update(sample, self._symptom >= 0 and debouncers[self._symptom].active)
             judgement = judgements[i] = detector.judge(sample)
             if carried_over and judgement.passed is not None:
                 self.carried_over.discard(detector.kind)  # judged again: cleared in time, or confirmed now

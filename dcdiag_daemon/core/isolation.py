@@ -47,12 +47,12 @@ import math
 from math import sqrt
 from typing import Final
 
-from .decision import FaultKind
+from .decision import FaultKind, PlanConditions
 from .estimator import StateEstimator
 from .parameters import (CHANGE_SIGMAS, KE_INDEX, KFR_J_INDEX, KM_J_INDEX, OFFSET_INDEX, R_INDEX, SETTLED_SIGMAS,
                          ElectricalEstimate, MechanicalEstimate)
 from .profile import DriveProfile
-from .sample import finite
+from .sample import Sample, finite
 
 ALLOWED_LOAD_SHARE: Final = 0.5
 """The load a drive may carry, as a share of its stall torque kM*I_max: the rest of the current is the reserve it
@@ -160,7 +160,9 @@ class Isolation:
 
     ``named`` is the kind a cause detector raises (or None), ``fresh`` whether
     this step brought evidence (an estimate learnt, or the sensor symptom was
-    judged), ``size`` and ``uncertainty`` (2 sigma) the named change.
+    judged), ``size`` and ``uncertainty`` (2 sigma) the named change,
+    ``condition`` the plan's condition (``PlanConditions``) of the last step
+    that brought evidence: the one the cause kinds' judgements carry.
     """
 
     def __init__(self, profile: DriveProfile, electrical: ElectricalEstimate, mechanical: MechanicalEstimate,
@@ -185,9 +187,15 @@ class Isolation:
         self._forget = 1.0 - 1.0 / INNOVATION_MEMORY
         self.current_innovation = 0.0  # forgotten mean of the squared normalised current innovations
         self._symptom_since = math.nan  # when the measuring-system symptom began
+        self._conditions = PlanConditions(profile)
+        self._planned_before = math.nan  # omega*(k), from the step before; nan after a gap
+        self.condition = 0
 
-    def update(self, time: float, sensor_symptom: bool) -> None:
-        """This step's estimates (already updated) and whether the measuring-system check is raised."""
+    def update(self, sample: Sample, sensor_symptom: bool) -> None:
+        """This step (its estimates already updated) and whether the measuring-system check is raised."""
+        time, planned = sample.time, sample.planned_speed
+        before = self._planned_before if sample.continuous else math.nan
+        self._planned_before = planned
         e = self.estimator
         if e is not None and e.valid and finite(e.nu_current):
             f = self._forget
@@ -201,6 +209,7 @@ class Isolation:
         self.fresh = learnt or sensor_symptom
         if not self.fresh:
             return
+        self.condition = self._conditions.of(planned if math.isnan(before) else before, planned)
         span = 0.0
         if learnt:
             self._fit()

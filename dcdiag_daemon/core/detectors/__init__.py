@@ -64,5 +64,5 @@ def default_detectors(profile: DriveProfile, estimator: StateEstimator | None = 
     if estimator is not None:
         detectors.append(ResidualDetector(profile, estimator))
     if isolation is not None:
-        detectors += [cause(profile, isolation) for cause in CAUSE_DETECTORS]
+        detectors += [cause(isolation) for cause in CAUSE_DETECTORS]
     return detectors

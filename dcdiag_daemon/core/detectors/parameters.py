@@ -5,7 +5,8 @@ motion, or the measuring-system symptom was judged); not judged otherwise
 ("not excited"), so a cause seen in motion stays raised through a cruise or
 a dwell and clears only after enough evidence shows it gone.  A step with
 evidence fails for the named kind and passes for every other.  Each
-judgement carries the plan's condition (``PlanConditions``): an overload is
+judgement carries the plan's condition (``PlanConditions``, the isolation's
+of the step: one for the eight kinds): an overload is
 a load beyond what the drive may carry, and the load is the operation's
 (a cutting force at the feed): the estimate within the allowed load at a
 rapid without it is no evidence that the overload of the feed is gone.  A
@@ -24,10 +25,9 @@ from __future__ import annotations
 import math
 from typing import ClassVar, Final
 
-from ..decision import FaultKind, Judgement, PlanConditions
+from ..decision import FaultKind, Judgement
 from ..isolation import Isolation
 from ..parameters import drive_parameters
-from ..profile import DriveProfile
 from ..sample import Sample
 from . import Detector
 
@@ -45,29 +45,22 @@ class CauseDetector(Detector):
 
     parameter: ClassVar[str] = ""
 
-    def __init__(self, profile: DriveProfile, isolation: Isolation):
+    def __init__(self, isolation: Isolation):
         self._isolation = isolation
-        self._conditions = PlanConditions(profile)
-        self._planned_before = math.nan  # omega*(k), from the step before; nan after a gap
 
     def judge(self, sample: Sample) -> Judgement:
-        planned, before = sample.planned_speed, self._planned_before
-        self._planned_before = planned
         iso = self._isolation
         if not iso.fresh:
             return NO_EVIDENCE
         named = iso.named
         if named is not None and named != self.kind:
             return Judgement(True, math.nan, "another cause", 0)
-        condition = self._conditions.of(planned if math.isnan(before) else before, planned)
         if named == self.kind:
-            return Judgement(False, iso.size, "", condition)
-        return Judgement(True, math.nan, "", condition)
+            return Judgement(False, iso.size, "", iso.condition)
+        return Judgement(True, math.nan, "", iso.condition)
 
     def reset(self) -> None:
-        """The estimates restart their windows after a gap; what they learnt stays; the plan's step before
-        is not known."""
-        self._planned_before = math.nan
+        """The estimates restart their windows after a gap; what they learnt stays."""
 
     def cause(self) -> str:
         return self._isolation.cause()
