@@ -1,6 +1,7 @@
 """Fault history that survives restarts, ``kill -9`` and power loss.
 
-Every raise and clear of a fault is appended as one JSON line to
+Every raise and clear of a fault, and at the daemon's trend interval each
+drive's trend (its drift against its profile), is appended as one JSON line to
 ``history.jsonl`` in the state directory, then flushed and ``os.fsync``-ed
 before ``FaultHistory.append`` returns. When the file would grow past
 ``max_bytes`` it is rotated: ``history.jsonl`` becomes ``history.jsonl.1``,
@@ -8,12 +9,14 @@ before ``FaultHistory.append`` returns. When the file would grow past
 
 At start-up ``FaultHistory.recent`` reads the last events back across
 the rotated files, and ``FaultHistory.active`` the faults raised and not
-cleared since, which a restarted daemon carries over. A line cut short by a crash mid-write (or zero-filled by
-the file system after a power loss) is skipped and counted, never fatal; the
-next append first ends such a torn line so it cannot swallow a good record.
+cleared since, which a restarted daemon carries over (a trend is neither
+a raise nor a clear). A line cut short by a crash mid-write (or zero-filled
+by the file system after a power loss) is skipped and counted, never fatal;
+the next append first ends such a torn line so it cannot swallow a good
+record.
 
-Two records as the daemon writes them (``--demo``; one line each, broken
-here)::
+Three records as the daemon writes them (the raise and the clear from
+``--demo``; one line each, broken here)::
 
     {"timestamp":"2026-12-15T21:45:32.486Z","drive":"y-axis","node_id":2,"fault":"unidentifiable",
      "action":"raise","metric":-1.298921498492561,
@@ -22,6 +25,9 @@ here)::
     {"timestamp":"2026-12-15T21:45:33.738Z","drive":"y-axis","node_id":2,"fault":"unidentifiable",
      "action":"clear","metric":0.7438648331663689,"message":"CLEAR y-axis (node 2) unidentifiable",
      "cause":null,"freeze":null}
+    {"timestamp":"2026-12-15T21:55:32.491Z","drive":"x-axis","node_id":1,"fault":"trend","action":"trend",
+     "metric":null,"message":"TREND x-axis (node 1): R +3.1 %, kE -0.4 %, J +1.2 %","cause":null,"freeze":null,
+     "drift":{"R":0.031,"kE":-0.004,"J":0.012}}
 
 ``fault`` is a ``FaultKind`` label (``unidentifiable``, ``measuring_system``,
 ``limit_exceeded``, ``no_data``, ``bus``, ...; the bus's own fault, bus-off,
@@ -31,7 +37,9 @@ that is -inf, a stalled drive); ``message`` is the line the journal shows;
 ``drift`` is the drive's R, kE and J against its profile at the event
 (``{"R": 0.121, "kE": -0.002, "J": 0.03}``), those the online estimates
 know; ``cause``, ``freeze`` and ``drift`` may be missing (lines
-written before they were).
+written before they were).  A ``trend`` record is no fault's: its
+``fault`` is ``trend``, its ``metric`` null, and its ``drift`` is what it
+is about, never empty.
 The caller supplies the wall-clock timestamp; nothing here reads a clock.
 """
 
@@ -41,7 +49,7 @@ import json
 import logging
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -55,7 +63,10 @@ DEFAULT_STATE_DIRECTORY = "/var/lib/dcdiag-daemon"
 HISTORY_FILENAME = "history.jsonl"
 RAISE = "raise"
 CLEAR = "clear"
-_ACTIONS = (RAISE, CLEAR)
+TREND = "trend"
+"""A drive's drift, recorded at an interval whether or not it faults: neither a raise nor a clear."""
+FAULT_ACTIONS = (RAISE, CLEAR)
+ACTIONS = (RAISE, CLEAR, TREND)
 
 def state_directory(environ: Mapping[str, str] = os.environ) -> Path:
     """The directory for the history: ``$STATE_DIRECTORY`` or the default.
@@ -90,18 +101,20 @@ def _parse_utc(text: str) -> datetime:
 
 @dataclass(frozen=True)
 class HistoryRecord:
-    """One raise or clear of a fault on one drive.
+    """One raise or clear of a fault on one drive, or the drive's trend.
 
     ``timestamp`` is the wall-clock time, ISO 8601 in UTC (``utc_timestamp``);
     ``drive`` and ``node_id`` are the profile's; ``fault`` is the fault kind's
-    label, e.g. ``"unidentifiable"``; ``action`` is RAISE or CLEAR;
+    label, e.g. ``"unidentifiable"`` (``"trend"`` for a trend); ``action``
+    is RAISE, CLEAR or TREND;
     ``metric`` is the value that decided it, or None (JSON has no NaN or
     infinity: a non-finite metric is stored, and read back, as None);
     ``message`` is free text for people; ``cause`` what the detectors name as
     the cause, where they name one; ``freeze`` the raise's freeze-frame file,
     relative to the state directory, where one is kept; ``drift`` the
     drive's parameters against its profile at the event (``status.drift_of``:
-    ``{"R": 0.12}`` for R 12 % above the profile's), those known, or None.
+    ``{"R": 0.12}`` for R 12 % above the profile's), those known, or None;
+    a TREND record's, what it records, is never None nor empty.
     """
 
     timestamp: str
@@ -132,8 +145,10 @@ class HistoryRecord:
         if (isinstance(self.node_id, bool) or not isinstance(self.node_id, int)
                 or self.node_id < 0):
             raise ValueError(f"node_id must be a non-negative integer, got {self.node_id!r}")
-        if self.action not in _ACTIONS:
-            raise ValueError(f"action must be one of {_ACTIONS}, got {self.action!r}")
+        if self.action not in ACTIONS:
+            raise ValueError(f"action must be one of {ACTIONS}, got {self.action!r}")
+        if self.action == TREND and not self.drift:
+            raise ValueError(f"a trend record must carry a drift, got {self.drift!r}")
         if self.metric is not None:
             if isinstance(self.metric, bool) or not isinstance(self.metric, (int, float)):
                 # numpy floats are float subclasses and pass.
@@ -274,8 +289,8 @@ class FaultHistory:
 
     # -- reading -------------------------------------------------------------
 
-    def recent(self, n: int) -> list[HistoryRecord]:
-        """The last ``n`` events across the rotated files, oldest first.
+    def recent(self, n: int, actions: Collection[str] = ACTIONS) -> list[HistoryRecord]:
+        """The last ``n`` events whose action is one of ``actions`` across the rotated files, oldest first.
 
         Unreadable lines (torn, zero-filled, not an event) are skipped and
         counted in ``skipped_lines``; a missing file is no error, and a
@@ -287,7 +302,7 @@ class FaultHistory:
             return []
         newest_first: list[HistoryRecord] = []
         for path in self.paths():
-            newest_first.extend(reversed(self._read(path)))
+            newest_first.extend(r for r in reversed(self._read(path)) if r.action in actions)
             if len(newest_first) >= n:
                 break
         self._warn_skipped()
@@ -298,7 +313,7 @@ class FaultHistory:
 
         Read across all the rotated files, oldest first; a raise rotated out
         of the last file is forgotten.  Unreadable lines are skipped and
-        counted as by :meth:`recent`.  Never raises OSError.
+        counted as by :meth:`recent`; a trend is neither a raise nor a clear.  Never raises OSError.
         """
         self.skipped_lines = 0
         raised: dict[tuple[str, str], HistoryRecord] = {}
@@ -307,7 +322,7 @@ class FaultHistory:
                 key = (record.drive, record.fault)
                 if record.action == RAISE:
                     raised.setdefault(key, record)  # a second raise (an old daemon's reload) is no news
-                else:
+                elif record.action == CLEAR:
                     raised.pop(key, None)
         self._warn_skipped()
         return list(raised.values())

@@ -18,7 +18,9 @@ import pytest
 from dcdiag_daemon.history import (
     CLEAR,
     DEFAULT_STATE_DIRECTORY,
+    FAULT_ACTIONS,
     RAISE,
+    TREND,
     HistoryRecord,
     FaultHistory,
     state_directory,
@@ -73,6 +75,41 @@ def test_a_drift_is_kept_and_one_that_json_cannot_hold_is_refused(tmp_path):
     for bad in ({"R": math.nan}, {"R": "high"}, [0.1], {1: 0.1}):
         with pytest.raises(TypeError, match="drift"):
             HistoryRecord("2024-05-01T12:00:00.000Z", "x-axis", 3, "resistance", RAISE, 0.2, "R", drift=bad)
+
+
+def test_a_trend_record_is_the_documented_line_and_reads_back_equal(tmp_path):
+    trend = HistoryRecord("2026-12-15T21:55:32.491Z", "x-axis", 1, "trend", TREND, None,
+                          "TREND x-axis (node 1): R +3.1 %, kE -0.4 %, J +1.2 %",
+                          drift={"R": 0.031, "kE": -0.004, "J": 0.012})
+    with FaultHistory(tmp_path) as h:
+        h.append(trend)
+    # the module docstring's third record, field for field
+    assert json.loads((tmp_path / "history.jsonl").read_text("utf-8")) == {
+        "timestamp": "2026-12-15T21:55:32.491Z", "drive": "x-axis", "node_id": 1, "fault": "trend",
+        "action": "trend", "metric": None, "message": "TREND x-axis (node 1): R +3.1 %, kE -0.4 %, J +1.2 %",
+        "cause": None, "freeze": None, "drift": {"R": 0.031, "kE": -0.004, "J": 0.012}}
+    assert FaultHistory(tmp_path).recent(1) == [trend]
+
+
+@pytest.mark.parametrize("drift", [None, {}])
+def test_a_trend_without_a_drift_is_refused_and_read_as_an_unreadable_line(tmp_path, drift):
+    with pytest.raises(ValueError, match="drift"):
+        HistoryRecord("2026-12-15T21:55:32.491Z", "x-axis", 1, "trend", TREND, None, "TREND", drift=drift)
+    (tmp_path / "history.jsonl").write_text(json.dumps(
+        {"timestamp": "2026-12-15T21:55:32.491Z", "drive": "x-axis", "node_id": 1, "fault": "trend",
+         "action": "trend", "metric": None, "message": "TREND", "drift": drift}) + "\n")
+    h = FaultHistory(tmp_path)
+    assert h.recent(10) == [] and h.skipped_lines == 1
+
+
+def test_recent_of_the_fault_actions_passes_over_the_trends(tmp_path):
+    trends = [HistoryRecord(f"2024-05-01T12:01:0{i}.000Z", "x-axis", 3, "trend", TREND, None, "TREND",
+                            drift={"R": 0.01 * i}) for i in range(3)]
+    with FaultHistory(tmp_path) as h:
+        for e in (event(0), event(1, CLEAR), *trends):
+            h.append(e)
+    assert FaultHistory(tmp_path).recent(2, FAULT_ACTIONS) == [event(0), event(1, CLEAR)]
+    assert FaultHistory(tmp_path).recent(2) == trends[1:]
 
 
 def test_newline_in_a_message_does_not_split_the_record(tmp_path):
@@ -381,6 +418,22 @@ def test_active_faults_are_the_raises_not_cleared_since(tmp_path):
         ("y-axis", "no_data", "2024-05-01T12:00:02.000Z"),  # its first raise: the second one is no news
         ("y-axis", "unidentifiable", "2024-05-01T12:00:04.000Z")]
     assert h.skipped_lines == 1
+
+
+def test_a_trend_is_neither_a_raise_nor_a_clear_to_the_active_faults(tmp_path):
+    def trend(second, drive, fault):
+        return line(second, drive, fault, "trend")[:-2] + ', "drift": {"R": 0.03}}\n'
+
+    # a trend after a raise keeps it active; one whose fault names a fault kind (not as the daemon writes
+    # them, "trend") neither clears that fault nor raises it
+    (tmp_path / "history.jsonl").write_text(
+        line(1, "x-axis", "no_data", "raise") + trend(2, "x-axis", "trend") + trend(3, "x-axis", "no_data")
+        + trend(4, "y-axis", "unidentifiable") + line(5, "y-axis", "no_data", "raise")
+        + line(6, "y-axis", "no_data", "clear") + trend(7, "y-axis", "no_data"))
+    h = FaultHistory(tmp_path)
+    assert [(r.drive, r.fault, r.action, r.timestamp[-7:]) for r in h.active()] == [
+        ("x-axis", "no_data", "raise", "01.000Z")]
+    assert h.skipped_lines == 0
 
 
 def test_active_faults_are_read_across_the_rotated_files_oldest_first(tmp_path):
