@@ -197,6 +197,12 @@ def drift_of(p: DriveProfile, estimates: dict[str, float]) -> dict[str, float]:
     return drift
 
 
+def drift_percent(value: float) -> str:
+    """A drift in % to a tenth, signed: ``+3.1``; a drift that rounds to nothing is ``+0.0``, never ``-0.0``."""
+    text = f"{100.0 * value:+.1f}"
+    return "+0.0" if text == "-0.0" else text
+
+
 def describe_event(p: DriveProfile, event: FaultEvent) -> tuple[int, str]:
     """(syslog priority, text) of a raise or clear of the drive of profile ``p``."""
     who = f"{p.name} (node {p.node_id})"

@@ -1,9 +1,11 @@
-"""``dcdiag-daemon faults [--state-dir D] [--json]``: the fault history, one raise a line.
+"""``dcdiag-daemon faults [--state-dir D] [--trends] [--json]``: the fault history, one raise a line.
 
 The drive controller's fault buffer, for the gateway: read from the
 history file the daemon keeps (``history.jsonl`` and its rotated files),
 each raise with its metric, the cause where the detectors named one, when
-it cleared, and its freeze-frame file.
+it cleared, and its freeze-frame file.  ``--trends``: the trend records
+instead, each drive's drift at the daemon's ``--trend-interval``, which
+are no faults.
 """
 
 from __future__ import annotations
@@ -15,21 +17,26 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..exitcodes import EXIT_OK
-from ..history import CLEAR, HISTORY_FILENAME, RAISE, FaultHistory, HistoryRecord, state_directory
+from ..history import CLEAR, HISTORY_FILENAME, RAISE, TREND, FaultHistory, HistoryRecord, state_directory
+from ..status import DRIFT_PARAMETERS, drift_percent
 from . import add_command
 
 ALL = 10**9  # records read back: the history is bounded on disk, so all of it
 COLUMNS = ("time", "drive", "fault", "metric", "cause", "cleared", "freeze")
+TREND_COLUMNS = ("time", "drive", *(f"{name} %" for name in DRIFT_PARAMETERS))
 
 
 def add_subparser(subparsers) -> None:
     parser = add_command(
         subparsers, "faults", _do_faults, "list the fault history",
         "List the faults the daemon raised, oldest first: time (UTC), drive, fault, metric, "
-        "cause where the detectors name one, when it cleared, and its freeze-frame file.")
+        "cause where the detectors name one, when it cleared, and its freeze-frame file; with --trends, "
+        "each drive's drift instead (R, kE, J against its profile, recorded every --trend-interval).")
     parser.add_argument("--state-dir", metavar="DIR",
                         help="the daemon's state directory (default: $STATE_DIRECTORY, else /var/lib/dcdiag-daemon)")
-    parser.add_argument("--json", action="store_true", help="a JSON array of the faults instead of a table")
+    parser.add_argument("--trends", action="store_true",
+                        help="list the trend records (time, drive, R, kE, J in %% against the profile) instead")
+    parser.add_argument("--json", action="store_true", help="a JSON array of the faults (or trends) instead of a table")
 
 
 def fault_list(records: list[HistoryRecord], directory: Path) -> list[dict]:
@@ -50,6 +57,12 @@ def fault_list(records: list[HistoryRecord], directory: Path) -> list[dict]:
     return faults
 
 
+def trend_list(records: list[HistoryRecord]) -> list[dict]:
+    """Each trend record, oldest first."""
+    return [{"time": r.timestamp, "drive": r.drive, "node_id": r.node_id, "drift": r.drift, "message": r.message}
+            for r in records if r.action == TREND]
+
+
 def table(faults: list[dict]) -> list[str]:
     """Aligned columns; a freeze file not on disk (removed by the bounds, or refused by a full disk) is marked so."""
     rows = [COLUMNS]
@@ -59,7 +72,21 @@ def table(faults: list[dict]) -> list[str]:
             freeze += " (not on disk)"
         rows.append((f["time"], f["drive"], f["fault"], "-" if f["metric"] is None else f"{f['metric']:.4g}",
                      f["cause"] or "-", f["cleared"] or "active", freeze))
-    widths = [max(len(row[i]) for row in rows) for i in range(len(COLUMNS) - 1)]
+    return aligned(rows)
+
+
+def trend_table(trends: list[dict]) -> list[str]:
+    """Aligned columns of the drift in %; ``-`` for a parameter whose fit had no level at the time."""
+    rows = [TREND_COLUMNS]
+    for t in trends:
+        rows.append((t["time"], t["drive"], *(drift_percent(t["drift"][name]) if name in t["drift"] else "-"
+                                              for name in DRIFT_PARAMETERS)))
+    return aligned(rows)
+
+
+def aligned(rows: list[tuple[str, ...]]) -> list[str]:
+    """Each column as wide as its widest cell, two spaces between; the last one not padded."""
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]) - 1)]
     return ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)) + "  " + row[-1] for row in rows]
 
 
@@ -68,14 +95,16 @@ def _do_faults(args: argparse.Namespace) -> int:
     if not directory.is_dir():
         raise UsageError(f"{directory}: no such directory (the daemon's state directory: give --state-dir DIR)")
     history = FaultHistory(directory)
-    faults = fault_list(history.recent(ALL), directory)
+    records = history.recent(ALL)
     if history.skipped_lines:
         print(f"note: {history.skipped_lines} unreadable line(s) in {directory / HISTORY_FILENAME}* skipped",
               file=sys.stderr)
+    listed, lines, what = ((trend_list(records), trend_table, "trend") if args.trends
+                           else (fault_list(records, directory), table, "fault"))
     if args.json:
-        print(json.dumps(faults, indent=2, allow_nan=False))
-    elif faults:
-        print("\n".join(table(faults)))
+        print(json.dumps(listed, indent=2, allow_nan=False))
+    elif listed:
+        print("\n".join(lines(listed)))
     else:
-        print(f"no fault recorded in {directory / HISTORY_FILENAME}")
+        print(f"no {what} recorded in {directory / HISTORY_FILENAME}")
     return EXIT_OK
