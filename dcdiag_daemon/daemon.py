@@ -35,6 +35,9 @@ log = logging.getLogger(__name__)
 POLL = 0.02  # s: the longest the loop blocks in recv, so periodic work and signals stay prompt
 SAMPLE = 0.25  # s between status samples (sparklines, rates)
 WALL_STEP = 0.1  # s the wall clock may move against the monotonic one before it counts as stepped
+# s between a drive's trend records in the history: a drift takes weeks, and the records (about 300 bytes)
+# share the history's bounds with the faults: hourly, 10 drives fill its 6 MB in about 80 days
+DEFAULT_TREND_INTERVAL = 3600.0
 
 
 def _no_bus(can_id: int, data: bytes) -> None:
@@ -50,6 +53,7 @@ class DaemonOptions:
     alarm_repeat: float = 5.0
     summary_interval: float = 5.0
     heartbeat_ms: int = DEFAULT_HEARTBEAT_MS  # the CiA 301 heartbeat's period; 0: none
+    trend_interval: float = DEFAULT_TREND_INTERVAL  # s between the engine's trends (the history's records); 0: none
     backoff: tuple[float, ...] = (0.2, 0.5, 1.0, 2.0, 5.0)
 
 
@@ -113,6 +117,7 @@ class Daemon:
         self._quiet_from, self._quiet_for = now, 0.0  # since the latest frame (or the bus up), waited in vain
         self._next_sample = now
         self._next_summary = now + options.summary_interval
+        self._next_trend = now + options.trend_interval  # none at the start: the fits have no level yet
 
     # -- the loop ----------------------------------------------------------
 
@@ -218,6 +223,11 @@ class Daemon:
             if now >= self._next_summary:
                 self._next_summary = now + self.options.summary_interval
                 engine.line(now, 6, summary_line(engine.snapshot(now)), keep=False)
+            interval = self.options.trend_interval
+            if interval and now >= self._next_trend:
+                # on a grid from the start: a late pass delays its own trend, not every one after it
+                self._next_trend += ((now - self._next_trend) // interval + 1) * interval
+                engine.trend(now)
         except Exception as err:  # noqa: BLE001
             engine.caught("periodic work", err, "", now)
         self.hooks.on_tick(now, engine.healthy)

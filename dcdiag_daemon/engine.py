@@ -4,7 +4,9 @@ Frames and the time go in (``on_frame``, ``tick``); alarm frames (through
 the ``AlarmSender`` it is handed), journal lines and fault events (to its
 observers) and a status snapshot come out; with a freeze recorder, the
 frames around every raise of a drive go to a freeze-frame file, which the
-history record of the raise names.  The live daemon, ``replay`` and
+history record of the raise names.  Asked (``trend``, by the daemon's
+clock), it tells the observers each drive's drift, for the history's trend
+records; a replay does not ask.  The live daemon, ``replay`` and
 the benchmarks all drive this one object, so a replay says what the daemon
 would have said: the same alarm frames for the same frames.  What is not
 here belongs to a transport: opening and re-opening a bus (daemon.py),
@@ -30,9 +32,9 @@ from .core.diagnosis import FaultEvent
 from .drivestate import DriveView, view_of
 from .freeze.capture import BUS
 from .freeze.recorder import FreezeRecorder
-from .history import CLEAR, RAISE, FaultHistory, HistoryRecord, utc_timestamp
+from .history import CLEAR, RAISE, TREND, FaultHistory, HistoryRecord, utc_timestamp
 from .pipeline import Drive, Pipeline
-from .status import EventLine, Snapshot, StatusTracker, describe_event, drift_of
+from .status import EventLine, Snapshot, StatusTracker, describe_event, describe_trend, known_drift
 
 log = logging.getLogger(__name__)
 
@@ -53,9 +55,12 @@ class Observer:
         """The bus's own fault (bus-off, DriveId 0) raised or cleared; ``freeze`` the raise's file, ``message``
         its line."""
 
+    def on_trend(self, drive: DriveView, drift: dict[str, float], now: float) -> None:
+        """A drive's drift against its profile (``status.known_drift``, never empty), every trend interval."""
+
 
 class HistoryWriter(Observer):
-    """Appends every raise and clear to the fault history; ``now`` is wall-clock time."""
+    """Appends every raise, clear and trend to the fault history; ``now`` is wall-clock time."""
 
     def __init__(self, history: FaultHistory):
         self.history = history
@@ -68,7 +73,13 @@ class HistoryWriter(Observer):
             metric=event.value, message=describe_event(drive.profile, event)[1],
             cause=(event.cause or None) if event.transition is Transition.RAISE else None,
             freeze=drive.freeze_file if event.transition is Transition.RAISE else None,
-            drift={k: v for k, v in drift_of(drive.profile, drive.estimates).items() if math.isfinite(v)} or None))
+            drift=known_drift(drive.profile, drive.estimates) or None))
+
+    def on_trend(self, drive: DriveView, drift: dict[str, float], now: float) -> None:
+        self.history.append(HistoryRecord(
+            timestamp=utc_timestamp(datetime.fromtimestamp(now, timezone.utc)), drive=drive.name,
+            node_id=drive.node_id, fault=TREND, action=TREND, metric=None,
+            message=describe_trend(drive.profile, drift), drift=drift))
 
     def on_bus_fault(self, bus: str, event: FaultEvent, freeze: str | None, message: str, now: float) -> None:
         """The bus is recorded as a drive named after its interface, node id 0 (the alarm's DriveId)."""
@@ -101,6 +112,7 @@ class Engine:
         self.failures_in_a_row = 0
         self._logged: set[tuple[str, type]] = set()
         self._next_periodic = self._next_silence_check = now
+        self._judged_at_trend: dict[tuple[str, int], int] = {}  # each drive's steps judged at its last trend
 
     # -- in ------------------------------------------------------------------
 
@@ -145,6 +157,22 @@ class Engine:
         except Exception as err:  # noqa: BLE001
             self.caught("periodic work", err, "", now)
         return True
+
+    def trend(self, now: float) -> None:
+        """Tell the observers each drive's drift: of those whose fits have a level and that were judged
+        since their last trend (a drive at rest or silent has nothing new to say, only the same figures)."""
+        wall = self.wall(now)
+        for view in self.drives():
+            key = (view.name, view.node_id)
+            drift = known_drift(view.profile, view.estimates)
+            if not drift or self._judged_at_trend.get(key) == view.steps_judged:
+                continue
+            self._judged_at_trend[key] = view.steps_judged
+            for observer in self.observers:
+                try:
+                    observer.on_trend(view, drift, wall)
+                except Exception as err:  # noqa: BLE001 - a full disk must not stop the others
+                    self.caught("recording a trend", err, view.name, now)
 
     def bus_up(self, now: float) -> None:
         """The bus is open, or back: silence counts from ``now``."""

@@ -197,6 +197,19 @@ def drift_of(p: DriveProfile, estimates: dict[str, float]) -> dict[str, float]:
     return drift
 
 
+def known_drift(p: DriveProfile, estimates: dict[str, float]) -> dict[str, float]:
+    """``drift_of`` without the parameters whose fit has no level yet (nan), in DRIFT_PARAMETERS' order:
+    what the history can record; empty until the fits settle."""
+    drift = drift_of(p, estimates)
+    return {name: drift[name] for name in DRIFT_PARAMETERS if math.isfinite(drift.get(name, math.nan))}
+
+
+def describe_trend(p: DriveProfile, drift: dict[str, float]) -> str:
+    """The line of a trend record: ``TREND x-axis (node 1): R +3.1 %, kE -0.4 %, J +1.2 %``."""
+    values = ", ".join(f"{name} {drift_percent(value)} %" for name, value in drift.items())
+    return f"TREND {p.name} (node {p.node_id}): {values}"
+
+
 def drift_percent(value: float) -> str:
     """A drift in % to a tenth, signed: ``+3.1``; a drift that rounds to nothing is ``+0.0``, never ``-0.0``."""
     text = f"{100.0 * value:+.1f}"

@@ -33,7 +33,7 @@ from ..core.faults import Fault
 from ..core.profile import DriveProfile
 from ..core.simulator import DriveSimulator
 from ..core.trajectory import preset
-from ..daemon import Daemon, DaemonOptions, Hooks, steady_clock
+from ..daemon import DEFAULT_TREND_INTERVAL, Daemon, DaemonOptions, Hooks, steady_clock
 from ..errors import BusError, DcdiagError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK, exit_status
 from ..engine import Callbacks, HistoryWriter
@@ -106,6 +106,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         f"message at start; 0: none; none with --listen-only (default {DEFAULT_HEARTBEAT_MS})")
     daemon.add_argument("--state-dir", metavar="DIR",
                         help="where the fault history is kept (default: $STATE_DIRECTORY, else /var/lib/dcdiag-daemon)")
+    daemon.add_argument("--trend-interval", type=seconds, default=DEFAULT_TREND_INTERVAL, metavar="S",
+                        help="record each drive's drift (R, kE, J against its profile) in the fault history every "
+                        f"S seconds, where its fits know it and it was judged since; 0: never (default "
+                        f"{DEFAULT_TREND_INTERVAL:g}, an hour)")
     freeze = parser.add_argument_group("freeze frames (the frames around every raise, under the state directory's "
                                        "freeze/)")
     freeze.add_argument("--freeze-before", type=seconds, default=DEFAULT_BEFORE, metavar="S",
@@ -285,7 +289,7 @@ def run_daemon(args: argparse.Namespace) -> int:
     )
     options = DaemonOptions(node_id=args.node_id, listen_only=args.listen_only,
                             max_alarm_rate=args.max_alarm_rate, alarm_repeat=args.alarm_repeat,
-                            heartbeat_ms=args.heartbeat_ms)
+                            heartbeat_ms=args.heartbeat_ms, trend_interval=args.trend_interval)
     link_up = (lambda: link_is_up(settings.channel)) if settings.interface == "socketcan" else (lambda: None)
     daemon = Daemon(lambda ids: open_bus(settings, ids), pipeline, settings.describe(), settings.bitrate,
                     options, hooks, clock=clock, link_up=link_up, observers=observers, freeze=freeze)
