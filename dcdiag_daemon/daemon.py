@@ -35,8 +35,8 @@ log = logging.getLogger(__name__)
 POLL = 0.02  # s: the longest the loop blocks in recv, so periodic work and signals stay prompt
 SAMPLE = 0.25  # s between status samples (sparklines, rates)
 WALL_STEP = 0.1  # s the wall clock may move against the monotonic one before it counts as stepped
-# s between a drive's trend records in the history: a drift takes weeks, and the records (about 300 bytes)
-# share the history's bounds with the faults: hourly, 10 drives fill its 6 MB in about 80 days
+# s between a drive's trend records (trends.jsonl): a drift takes weeks to months; hourly, the trends' own 6 MB
+# (records of about 300 bytes) reach about 80 days back for 10 drives, every 10 minutes only about two weeks
 DEFAULT_TREND_INTERVAL = 3600.0
 
 
@@ -53,7 +53,7 @@ class DaemonOptions:
     alarm_repeat: float = 5.0
     summary_interval: float = 5.0
     heartbeat_ms: int = DEFAULT_HEARTBEAT_MS  # the CiA 301 heartbeat's period; 0: none
-    trend_interval: float = DEFAULT_TREND_INTERVAL  # s between the engine's trends (the history's records); 0: none
+    trend_interval: float = DEFAULT_TREND_INTERVAL  # s between the engine's trends (trends.jsonl's records); 0: none
     backoff: tuple[float, ...] = (0.2, 0.5, 1.0, 2.0, 5.0)
 
 

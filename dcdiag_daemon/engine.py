@@ -5,8 +5,8 @@ the ``AlarmSender`` it is handed), journal lines and fault events (to its
 observers) and a status snapshot come out; with a freeze recorder, the
 frames around every raise of a drive go to a freeze-frame file, which the
 history record of the raise names.  Asked (``trend``, by the daemon's
-clock), it tells the observers each drive's drift, for the history's trend
-records; a replay does not ask.  The live daemon, ``replay`` and
+clock), it tells the observers each drive's drift, for the trend records
+(``trends.jsonl``); a replay does not ask.  The live daemon, ``replay`` and
 the benchmarks all drive this one object, so a replay says what the daemon
 would have said: the same alarm frames for the same frames.  What is not
 here belongs to a transport: opening and re-opening a bus (daemon.py),
@@ -60,7 +60,7 @@ class Observer:
 
 
 class HistoryWriter(Observer):
-    """Appends every raise, clear and trend to the fault history; ``now`` is wall-clock time."""
+    """Appends every raise and clear to the fault history; ``now`` is wall-clock time."""
 
     def __init__(self, history: FaultHistory):
         self.history = history
@@ -75,18 +75,27 @@ class HistoryWriter(Observer):
             freeze=drive.freeze_file if event.transition is Transition.RAISE else None,
             drift=known_drift(drive.profile, drive.estimates) or None))
 
-    def on_trend(self, drive: DriveView, drift: dict[str, float], now: float) -> None:
-        self.history.append(HistoryRecord(
-            timestamp=utc_timestamp(datetime.fromtimestamp(now, timezone.utc)), drive=drive.name,
-            node_id=drive.node_id, fault=TREND, action=TREND, metric=None,
-            message=describe_trend(drive.profile, drift), drift=drift))
-
     def on_bus_fault(self, bus: str, event: FaultEvent, freeze: str | None, message: str, now: float) -> None:
         """The bus is recorded as a drive named after its interface, node id 0 (the alarm's DriveId)."""
         self.history.append(HistoryRecord(
             timestamp=utc_timestamp(datetime.fromtimestamp(now, timezone.utc)), drive=bus, node_id=BUS_DRIVE_ID,
             fault=event.kind.label, action=RAISE if event.transition is Transition.RAISE else CLEAR,
             metric=None, message=message, freeze=freeze))
+
+
+class TrendWriter(Observer):
+    """Appends every trend to the trends (a ``FaultHistory`` of ``trends.jsonl``, beside the fault history,
+    which they must not share: rotated out with them, an active fault's raise would be forgotten at a restart);
+    ``now`` is wall-clock time."""
+
+    def __init__(self, trends: FaultHistory):
+        self.trends = trends
+
+    def on_trend(self, drive: DriveView, drift: dict[str, float], now: float) -> None:
+        self.trends.append(HistoryRecord(
+            timestamp=utc_timestamp(datetime.fromtimestamp(now, timezone.utc)), drive=drive.name,
+            node_id=drive.node_id, fault=TREND, action=TREND, metric=None,
+            message=describe_trend(drive.profile, drift), drift=drift))
 
 
 class Engine:

@@ -61,6 +61,7 @@ DEFAULT_STATE_DIRECTORY = "/var/lib/dcdiag-daemon"
 """Where the history lives when ``$STATE_DIRECTORY`` is unset; the unit's
 ``StateDirectory=dcdiag-daemon`` gives the same path under systemd."""
 HISTORY_FILENAME = "history.jsonl"
+TRENDS_FILENAME = "trends.jsonl"
 RAISE = "raise"
 CLEAR = "clear"
 TREND = "trend"

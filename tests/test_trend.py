@@ -1,4 +1,5 @@
-"""The trend records: each drive's drift in the fault history at the daemon's trend interval, no fault.
+"""The trend records: each drive's drift in trends.jsonl, beside the fault history, at the daemon's trend
+interval; no fault.
 
 The daemon runs on a scripted, quiet bus and a scripted clock; the drives'
 estimates are made by hand (the online fits would need minutes of frames
@@ -6,6 +7,9 @@ to settle), so the drift each record must carry is known before the run:
 an estimate of R 3.1 % above the profile's is a drift of +0.031.
 """
 
+import json
+import subprocess
+import sys
 from dataclasses import replace
 from datetime import datetime, timezone
 
@@ -13,9 +17,9 @@ import pytest
 
 from dcdiag_daemon import cli
 from dcdiag_daemon.daemon import Daemon, DaemonOptions
-from dcdiag_daemon.engine import HistoryWriter
+from dcdiag_daemon.engine import HistoryWriter, TrendWriter
 from dcdiag_daemon.errors import UsageError
-from dcdiag_daemon.history import TREND, FaultHistory
+from dcdiag_daemon.history import TRENDS_FILENAME, FaultHistory
 from dcdiag_daemon.pipeline import Pipeline
 from dcdiag_daemon.profiles import load_profiles
 
@@ -46,18 +50,19 @@ STALL = object()
 
 
 def run_daemon(tmp_path, interval, script=(None,) * POLLS):
-    """4.5 s of the daemon from t = 1000 s with the trend every ``interval`` s; the trend records it wrote.
+    """4.5 s of the daemon from t = 1000 s with the trend every ``interval`` s; the trend records it wrote
+    (trends.jsonl).
 
     The hand-made status: the x-axis judged until 1002.5 s, its fits settled from the start; the y-axis's
     fits without a level until 1002.5 s, then R alone, judged all along.
     """
     clock = Clock()
     ref = [None]
-    history = FaultHistory(tmp_path)
+    history, trends = FaultHistory(tmp_path), FaultHistory(tmp_path, filename=TRENDS_FILENAME)
     pipeline = Pipeline(load_profiles([DRIVES / "x-axis.yaml", DRIVES / "y-axis.yaml"]), clock())
     daemon = Daemon(lambda ids: StallingBus(script, clock, ref), pipeline, "test", None,
                     DaemonOptions(node_id=0x7E, backoff=(0.0,), trend_interval=interval),
-                    clock=clock, wall=clock, observers=[HistoryWriter(history)])
+                    clock=clock, wall=clock, observers=[HistoryWriter(history), TrendWriter(trends)])
     ref[0] = daemon
     as_the_pipeline_has_them = daemon.engine.drives
 
@@ -71,7 +76,8 @@ def run_daemon(tmp_path, interval, script=(None,) * POLLS):
     daemon.engine.drives = hand_made
     daemon.run()
     history.close()
-    return [r for r in FaultHistory(tmp_path).recent(100) if r.action == TREND]
+    trends.close()
+    return FaultHistory(tmp_path, filename=TRENDS_FILENAME).recent(100)
 
 
 def seconds_after_start(record) -> float:
@@ -94,8 +100,8 @@ def test_trend_records_come_at_the_interval_with_the_drift_of_the_drives_whose_f
     assert x.message == "TREND x-axis (node 1): R +3.1 %, kE -0.4 %, J +1.2 %"
     assert y.node_id == 2 and y.drift == pytest.approx(Y_DRIFT, abs=1e-12)
     assert y.message == "TREND y-axis (node 2): R -2.0 %"
-    # a trend is no fault: nothing carried over at the next start
-    assert FaultHistory(tmp_path).active() == []
+    # a trend is no fault: the history of the faults gets no line (none was raised in these 4.5 s)
+    assert [p.name for p in tmp_path.iterdir()] == ["trends.jsonl"]
 
 
 def test_a_late_pass_makes_one_trend_late_and_the_next_comes_on_time(tmp_path):
@@ -117,3 +123,20 @@ def test_the_trend_interval_flag_in_seconds_an_hour_by_default_0_off():
     assert parse(["--trend-interval", "600"]).trend_interval == 600.0
     with pytest.raises(UsageError, match="--trend-interval"):
         parse(["--trend-interval", "-1"])
+
+
+def test_the_daemon_writes_its_trends_into_trends_jsonl_and_its_faults_into_history_jsonl(tmp_path):
+    # the demo (README): the y-axis jams at 4.05 s and raises; a trend each second once the fits have a level
+    out = subprocess.run([sys.executable, "-m", "dcdiag_daemon", "--demo", "--no-tui", "--duration", "8",
+                          "--state-dir", str(tmp_path), "--trend-interval", "1"], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+
+    def lines(name):
+        return [json.loads(line) for line in (tmp_path / name).read_text("utf-8").splitlines()]
+
+    faults, trends = lines("history.jsonl"), lines("trends.jsonl")
+    assert {f["action"] for f in faults} <= {"raise", "clear"} and ("y-axis", "raise") in {
+        (f["drive"], f["action"]) for f in faults}
+    assert trends and {(t["action"], t["fault"]) for t in trends} == {("trend", "trend")}
+    assert {t["drive"] for t in trends} <= {"x-axis", "y-axis", "z-axis"}

@@ -36,12 +36,12 @@ from ..core.trajectory import preset
 from ..daemon import DEFAULT_TREND_INTERVAL, Daemon, DaemonOptions, Hooks, steady_clock
 from ..errors import BusError, DcdiagError
 from ..exitcodes import EXIT_FAILURE, EXIT_OK, exit_status
-from ..engine import Callbacks, HistoryWriter
+from ..engine import Callbacks, HistoryWriter, TrendWriter
 from . import positive_float, positive_int, seconds
 from ..freeze.recorder import DEFAULT_AFTER, DEFAULT_BEFORE, FreezeRecorder
 from ..freeze.store import DEFAULT_MAX_FILES, DEFAULT_MAX_MB, FREEZE_DIRECTORY, FreezeStore
 from ..heartbeat import DEFAULT_HEARTBEAT_MS, MAX_HEARTBEAT_MS
-from ..history import CLEAR, FAULT_ACTIONS, FaultHistory, HistoryRecord, state_directory, utc_timestamp
+from ..history import CLEAR, FAULT_ACTIONS, TRENDS_FILENAME, FaultHistory, HistoryRecord, state_directory, utc_timestamp
 from ..liveview import LiveView
 from ..notify import Notifier, WatchdogPacer
 from ..pipeline import Pipeline
@@ -107,9 +107,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     daemon.add_argument("--state-dir", metavar="DIR",
                         help="where the fault history is kept (default: $STATE_DIRECTORY, else /var/lib/dcdiag-daemon)")
     daemon.add_argument("--trend-interval", type=seconds, default=DEFAULT_TREND_INTERVAL, metavar="S",
-                        help="record each drive's drift (R, kE, J against its profile) in the fault history every "
-                        f"S seconds, where its fits know it and it was judged since; 0: never (default "
-                        f"{DEFAULT_TREND_INTERVAL:g}, an hour)")
+                        help="record each drive's drift (R, kE, J against its profile) in trends.jsonl beside the "
+                        "fault history every S seconds, where its fits know it and it was judged since; 0: never "
+                        f"(default {DEFAULT_TREND_INTERVAL:g}, an hour)")
     freeze = parser.add_argument_group("freeze frames (the frames around every raise, under the state directory's "
                                        "freeze/)")
     freeze.add_argument("--freeze-before", type=seconds, default=DEFAULT_BEFORE, metavar="S",
@@ -238,11 +238,13 @@ def run_daemon(args: argparse.Namespace) -> int:
         notifier.status(f"configuration error: {message}")
         return exit_status(err)
 
-    history = freeze = None
+    history = trends = freeze = None
     if args.state_dir or not args.demo:  # the demo keeps no history unless asked
         directory = Path(args.state_dir) if args.state_dir else state_directory()
         history = _open_history(directory)
         if history is not None:  # kept beside it: the history names the files
+            # the trends in their own file: however many, they rotate no raise of an active fault out
+            trends = FaultHistory(directory, filename=TRENDS_FILENAME)
             freeze = _open_freeze(args, directory, pipeline, settings.channel,
                                   lambda text: daemon.engine.line(daemon.clock(), 4, f"FREEZE {text}"))
     status_server = _open_status_server(args, plain)
@@ -258,6 +260,8 @@ def run_daemon(args: argparse.Namespace) -> int:
     observers = [Callbacks(on_line=reporter.line if live is None else None, on_fault=on_fault)]
     if history is not None:
         observers.append(HistoryWriter(history))
+    if trends is not None:
+        observers.append(TrendWriter(trends))
     if edge is not None:
         observers.append(edge)  # a sink of the event engine: raises and clears at once
 
@@ -358,6 +362,8 @@ def run_daemon(args: argparse.Namespace) -> int:
         daemon.engine.close()  # the freeze frames still open, completed with what they have
         if history is not None:
             history.close()
+        if trends is not None:
+            trends.close()
     if machine is not None or duration is not None:
         print("\n".join(closing_summary(daemon, faults_seen, machine)))
     return EXIT_OK
