@@ -1,13 +1,13 @@
 """``dcdiag-daemon faults``: the fault history as a table and as JSON, from a history written by hand.
 
-The history holds trend records among the faults, as the daemon writes them: ``faults`` leaves them out,
-``faults --trends`` lists them alone."""
+The state directory holds the trend records beside the faults, in trends.jsonl, as the daemon writes them:
+``faults`` reads history.jsonl, ``faults --trends`` trends.jsonl."""
 
 import json
 import subprocess
 import sys
 
-from dcdiag_daemon.history import TREND, FaultHistory, HistoryRecord
+from dcdiag_daemon.history import TREND, TRENDS_FILENAME, FaultHistory, HistoryRecord
 
 TRENDS = [("2026-12-15T03:10:00.000Z", "y-axis", 2, {"R": 0.0123, "kE": -0.004, "J": 0.05}),
           ("2026-12-15T03:20:00.000Z", "y-axis", 2, {"R": 0.0151, "kE": -0.0049, "J": 0.0449}),
@@ -23,20 +23,17 @@ def history(tmp_path):
     (tmp_path / "freeze").mkdir()
     kept = "freeze/20261215T031200.000Z_y-axis_unidentifiable.log"
     (tmp_path / kept).write_text("(1797139920.000000) can0 080#\n")
-    trends = [HistoryRecord(time, drive, node, TREND, TREND, None, f"TREND {drive}", drift=drift)
-              for time, drive, node, drift in TRENDS]
+    with FaultHistory(tmp_path, filename=TRENDS_FILENAME) as h:
+        for time, drive, node, drift in TRENDS:
+            h.append(HistoryRecord(time, drive, node, TREND, TREND, None, f"TREND {drive}", drift=drift))
     with FaultHistory(tmp_path) as h:
-        h.append(trends[0])
         h.append(HistoryRecord("2026-12-15T03:12:00.000Z", "y-axis", 2, "unidentifiable", "raise", float("-inf"),
                                "RAISE y-axis (node 2) unidentifiable", freeze=kept))
         h.append(HistoryRecord("2026-12-15T03:12:03.500Z", "y-axis", 2, "unidentifiable", "clear", None,
                                "CLEAR y-axis (node 2) unidentifiable"))
-        h.append(trends[1])
-        h.append(trends[2])
         h.append(HistoryRecord("2026-12-15T04:00:00.250Z", "x-axis", 1, "measuring_system", "raise", 7.25,
                                "RAISE x-axis (node 1) measuring_system", cause="speed sensor gain",
                                freeze="freeze/20261215T040000.250Z_x-axis_measuring_system.log"))
-        h.append(trends[3])
     # a line from before the history had cause and freeze fields
     with open(tmp_path / "history.jsonl", "a") as f:
         f.write('{"timestamp":"2026-12-15T05:00:00.000Z","drive":"z-axis","node_id":3,"fault":"no_data",'
@@ -56,6 +53,7 @@ def test_table_lists_each_raise_with_its_clear_cause_and_freeze_file(tmp_path):
                        "active", "freeze/20261215T040000.250Z_x-axis_measuring_system.log", "(not", "on", "disk)"]
     assert rows[3] == ["2026-12-15T05:00:00.000Z", "z-axis", "no_data", "0.06", "-", "active", "-"]
     assert len(rows) == 4
+    assert out.stderr == ""
 
 
 def test_json_is_strict_and_complete(tmp_path):
@@ -94,12 +92,12 @@ def test_trends_lists_the_trend_records_alone_in_percent(tmp_path):
 def test_a_history_of_faults_only_has_no_trend_and_one_of_trends_only_no_fault(tmp_path):
     with FaultHistory(tmp_path / "faults") as h:
         h.append(HistoryRecord("2026-12-15T03:12:00.000Z", "y-axis", 2, "no_data", "raise", 0.06, "RAISE"))
-    with FaultHistory(tmp_path / "trends") as h:
+    with FaultHistory(tmp_path / "trends", filename=TRENDS_FILENAME) as h:
         h.append(HistoryRecord(*TRENDS[0][:3], TREND, TREND, None, "TREND", drift=TRENDS[0][3]))
     out = cli("faults", "--state-dir", str(tmp_path / "faults"), "--trends")
-    assert out.returncode == 0 and out.stdout.startswith("no trend recorded in")
+    assert (out.returncode, out.stdout) == (0, f"no trend recorded in {tmp_path / 'faults' / 'trends.jsonl'}\n")
     out = cli("faults", "--state-dir", str(tmp_path / "trends"))
-    assert out.returncode == 0 and out.stdout.startswith("no fault recorded in")
+    assert (out.returncode, out.stdout) == (0, f"no fault recorded in {tmp_path / 'trends' / 'history.jsonl'}\n")
 
 
 def test_an_empty_history_and_a_missing_directory(tmp_path):

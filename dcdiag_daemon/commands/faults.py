@@ -4,8 +4,8 @@ The drive controller's fault buffer, for the gateway: read from the
 history file the daemon keeps (``history.jsonl`` and its rotated files),
 each raise with its metric, the cause where the detectors named one, when
 it cleared, and its freeze-frame file.  ``--trends``: the trend records
-instead, each drive's drift at the daemon's ``--trend-interval``, which
-are no faults.
+instead (``trends.jsonl`` and its rotated files), each drive's drift at the
+daemon's ``--trend-interval``, which are no faults.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..exitcodes import EXIT_OK
-from ..history import CLEAR, HISTORY_FILENAME, RAISE, TREND, FaultHistory, HistoryRecord, state_directory
+from ..history import CLEAR, HISTORY_FILENAME, RAISE, TRENDS_FILENAME, FaultHistory, HistoryRecord, state_directory
 from ..status import DRIFT_PARAMETERS, drift_percent
 from . import add_command
 
@@ -60,7 +60,7 @@ def fault_list(records: list[HistoryRecord], directory: Path) -> list[dict]:
 def trend_list(records: list[HistoryRecord]) -> list[dict]:
     """Each trend record, oldest first."""
     return [{"time": r.timestamp, "drive": r.drive, "node_id": r.node_id, "drift": r.drift, "message": r.message}
-            for r in records if r.action == TREND]
+            for r in records]
 
 
 def table(faults: list[dict]) -> list[str]:
@@ -94,11 +94,10 @@ def _do_faults(args: argparse.Namespace) -> int:
     directory = Path(args.state_dir) if args.state_dir else state_directory()
     if not directory.is_dir():
         raise UsageError(f"{directory}: no such directory (the daemon's state directory: give --state-dir DIR)")
-    history = FaultHistory(directory)
+    history = FaultHistory(directory, filename=TRENDS_FILENAME if args.trends else HISTORY_FILENAME)
     records = history.recent(ALL)
     if history.skipped_lines:
-        print(f"note: {history.skipped_lines} unreadable line(s) in {directory / HISTORY_FILENAME}* skipped",
-              file=sys.stderr)
+        print(f"note: {history.skipped_lines} unreadable line(s) in {history.path}* skipped", file=sys.stderr)
     listed, lines, what = ((trend_list(records), trend_table, "trend") if args.trends
                            else (fault_list(records, directory), table, "fault"))
     if args.json:
@@ -106,5 +105,5 @@ def _do_faults(args: argparse.Namespace) -> int:
     elif listed:
         print("\n".join(lines(listed)))
     else:
-        print(f"no {what} recorded in {directory / HISTORY_FILENAME}")
+        print(f"no {what} recorded in {history.path}")
     return EXIT_OK
