@@ -1,22 +1,26 @@
 """Fault history that survives restarts, ``kill -9`` and power loss.
 
-Every raise and clear of a fault, and at the daemon's trend interval each
-drive's trend (its drift against its profile), is appended as one JSON line to
+Every raise and clear of a fault is appended as one JSON line to
 ``history.jsonl`` in the state directory, then flushed and ``os.fsync``-ed
 before ``FaultHistory.append`` returns. When the file would grow past
 ``max_bytes`` it is rotated: ``history.jsonl`` becomes ``history.jsonl.1``,
 ``.1`` becomes ``.2``, ... and the oldest beyond ``backups`` is deleted.
+At the daemon's trend interval each drive's trend (its drift against its
+profile) is appended the same way to ``trends.jsonl`` beside it, a
+``FaultHistory`` of that file name with its own rotation: however many
+trends there are, they never rotate a raise out of ``history.jsonl``.
+Each file holds its own actions only (``FILE_ACTIONS``).
 
 At start-up ``FaultHistory.recent`` reads the last events back across
 the rotated files, and ``FaultHistory.active`` the faults raised and not
-cleared since, which a restarted daemon carries over (a trend is neither
-a raise nor a clear). A line cut short by a crash mid-write (or zero-filled
-by the file system after a power loss) is skipped and counted, never fatal;
-the next append first ends such a torn line so it cannot swallow a good
-record.
+cleared since, which a restarted daemon carries over. A line cut short by a crash mid-write (or zero-filled by
+the file system after a power loss) is skipped and counted, never fatal; the
+next append first ends such a torn line so it cannot swallow a good record.
+So is a line of an action its file does not hold (a trend in ``history.jsonl``).
 
 Three records as the daemon writes them (the raise and the clear from
-``--demo``; one line each, broken here)::
+``--demo`` in ``history.jsonl``, a trend in ``trends.jsonl``; one line each,
+broken here)::
 
     {"timestamp":"2026-12-15T21:45:32.486Z","drive":"y-axis","node_id":2,"fault":"unidentifiable",
      "action":"raise","metric":-1.298921498492561,
@@ -49,7 +53,7 @@ import json
 import logging
 import math
 import os
-from collections.abc import Collection, Mapping
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -66,8 +70,10 @@ RAISE = "raise"
 CLEAR = "clear"
 TREND = "trend"
 """A drive's drift, recorded at an interval whether or not it faults: neither a raise nor a clear."""
-FAULT_ACTIONS = (RAISE, CLEAR)
 ACTIONS = (RAISE, CLEAR, TREND)
+FILE_ACTIONS = {HISTORY_FILENAME: (RAISE, CLEAR), TRENDS_FILENAME: (TREND,)}
+"""The actions each file holds: the faults apart from the trends, which would otherwise rotate out the raise
+of a fault still active (a wear fault stays raised for months) and a restart would forget it."""
 
 def state_directory(environ: Mapping[str, str] = os.environ) -> Path:
     """The directory for the history: ``$STATE_DIRECTORY`` or the default.
@@ -183,6 +189,8 @@ class FaultHistory:
     """Append-only, size-rotated, fsync-ed JSON-lines history in ``directory``.
 
     ``directory`` is created if missing (under systemd: ``$STATE_DIRECTORY``).
+    ``filename`` is ``history.jsonl`` (the raises and clears) or
+    ``trends.jsonl`` (the trends): a file holds its ``FILE_ACTIONS`` only.
     The current file is rotated before a write would make it larger than
     ``max_bytes``; one record larger than that still gets a file alone.
     ``backups`` rotated files are kept (``history.jsonl.1`` .. ``.N``); 0
@@ -197,10 +205,13 @@ class FaultHistory:
             raise ValueError(f"max_bytes must be positive, got {max_bytes}")
         if backups < 0:
             raise ValueError(f"backups must be >= 0, got {backups}")
+        if filename not in FILE_ACTIONS:
+            raise ValueError(f"filename must be one of {tuple(FILE_ACTIONS)}, got {filename!r}")
         self.directory = Path(directory)
         self.max_bytes = max_bytes
         self.backups = backups
         self.filename = filename
+        self.actions = FILE_ACTIONS[filename]
         self.skipped_lines = 0  # lines skipped as unreadable by the last ``recent``
         self._fd: int | None = None
         self._size = 0
@@ -209,7 +220,7 @@ class FaultHistory:
 
     @property
     def path(self) -> Path:
-        """The current file, ``<directory>/history.jsonl``."""
+        """The current file, ``<directory>/history.jsonl`` (or ``trends.jsonl``)."""
         return self.directory / self.filename
 
     def paths(self) -> list[Path]:
@@ -223,8 +234,10 @@ class FaultHistory:
         """Write ``event`` as one line and fsync it before returning.
 
         Raises OSError if the disk refuses (full, read-only): the caller
-        decides whether that is fatal.
+        decides whether that is fatal; ValueError for an action this file
+        does not hold.
         """
+        self._check_action(event)
         line = (event.to_json() + "\n").encode("utf-8")
         fd = self._open()
         if self._size > 0 and self._size + len(line) > self.max_bytes:
@@ -290,10 +303,10 @@ class FaultHistory:
 
     # -- reading -------------------------------------------------------------
 
-    def recent(self, n: int, actions: Collection[str] = ACTIONS) -> list[HistoryRecord]:
-        """The last ``n`` events whose action is one of ``actions`` across the rotated files, oldest first.
+    def recent(self, n: int) -> list[HistoryRecord]:
+        """The last ``n`` events across the rotated files, oldest first.
 
-        Unreadable lines (torn, zero-filled, not an event) are skipped and
+        Unreadable lines (torn, zero-filled, not an event of this file) are skipped and
         counted in ``skipped_lines``; a missing file is no error, and a
         file that cannot be read (permissions, I/O error) is logged and
         skipped. Never raises OSError: safe to call at start-up.
@@ -303,7 +316,7 @@ class FaultHistory:
             return []
         newest_first: list[HistoryRecord] = []
         for path in self.paths():
-            newest_first.extend(r for r in reversed(self._read(path)) if r.action in actions)
+            newest_first.extend(reversed(self._read(path)))
             if len(newest_first) >= n:
                 break
         self._warn_skipped()
@@ -314,7 +327,7 @@ class FaultHistory:
 
         Read across all the rotated files, oldest first; a raise rotated out
         of the last file is forgotten.  Unreadable lines are skipped and
-        counted as by :meth:`recent`; a trend is neither a raise nor a clear.  Never raises OSError.
+        counted as by :meth:`recent`.  Never raises OSError.
         """
         self.skipped_lines = 0
         raised: dict[tuple[str, str], HistoryRecord] = {}
@@ -323,7 +336,7 @@ class FaultHistory:
                 key = (record.drive, record.fault)
                 if record.action == RAISE:
                     raised.setdefault(key, record)  # a second raise (an old daemon's reload) is no news
-                elif record.action == CLEAR:
+                else:
                     raised.pop(key, None)
         self._warn_skipped()
         return list(raised.values())
@@ -341,6 +354,10 @@ class FaultHistory:
             return []
         return self._parse(path, data)
 
+    def _check_action(self, record: HistoryRecord) -> None:
+        if record.action not in self.actions:
+            raise ValueError(f"{self.filename} holds {self.actions} only, not {record.action!r}")
+
     def _warn_skipped(self) -> None:
         if self.skipped_lines:
             log.warning("fault history: skipped %d unreadable line(s) in %s",
@@ -354,7 +371,9 @@ class FaultHistory:
                     self.skipped_lines += 1
                 continue
             try:
-                events.append(HistoryRecord.from_dict(json.loads(raw.decode("utf-8"))))
+                record = HistoryRecord.from_dict(json.loads(raw.decode("utf-8")))
+                self._check_action(record)  # a trend in history.jsonl is as unreadable there as a torn line
+                events.append(record)
             except (ValueError, KeyError, TypeError, AttributeError) as err:
                 # UnicodeDecodeError and JSONDecodeError are ValueErrors.
                 self.skipped_lines += 1

@@ -56,6 +56,22 @@ def test_table_lists_each_raise_with_its_clear_cause_and_freeze_file(tmp_path):
     assert out.stderr == ""
 
 
+def test_a_trend_line_in_history_jsonl_is_skipped_as_unreadable(tmp_path):
+    # as the trend records' first builds (never released) wrote them, among the faults
+    history(tmp_path)
+    with open(tmp_path / "history.jsonl", "a") as f:
+        f.write('{"timestamp":"2026-12-15T06:00:00.000Z","drive":"x-axis","node_id":1,"fault":"trend",'
+                '"action":"trend","metric":null,"message":"TREND x-axis","drift":{"R":0.5}}\n')
+    out = cli("faults", "--state-dir", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    assert [line.split()[:3] for line in out.stdout.splitlines()] == [
+        ["time", "drive", "fault"], ["2026-12-15T03:12:00.000Z", "y-axis", "unidentifiable"],
+        ["2026-12-15T04:00:00.250Z", "x-axis", "measuring_system"], ["2026-12-15T05:00:00.000Z", "z-axis", "no_data"]]
+    assert f"note: 1 unreadable line(s) in {tmp_path / 'history.jsonl'}* skipped\n" in out.stderr
+    out = cli("faults", "--state-dir", str(tmp_path), "--trends")
+    assert [line.split()[0] for line in out.stdout.splitlines()[1:]] == [time for time, *_ in TRENDS]
+
+
 def test_json_is_strict_and_complete(tmp_path):
     kept = history(tmp_path)
     out = cli("faults", "--state-dir", str(tmp_path), "--json")

@@ -18,9 +18,9 @@ import pytest
 from dcdiag_daemon.history import (
     CLEAR,
     DEFAULT_STATE_DIRECTORY,
-    FAULT_ACTIONS,
     RAISE,
     TREND,
+    TRENDS_FILENAME,
     HistoryRecord,
     FaultHistory,
     state_directory,
@@ -81,35 +81,47 @@ def test_a_trend_record_is_the_documented_line_and_reads_back_equal(tmp_path):
     trend = HistoryRecord("2026-12-15T21:55:32.491Z", "x-axis", 1, "trend", TREND, None,
                           "TREND x-axis (node 1): R +3.1 %, kE -0.4 %, J +1.2 %",
                           drift={"R": 0.031, "kE": -0.004, "J": 0.012})
-    with FaultHistory(tmp_path) as h:
+    with FaultHistory(tmp_path, filename=TRENDS_FILENAME) as h:
         h.append(trend)
-    # the module docstring's third record, field for field
-    assert json.loads((tmp_path / "history.jsonl").read_text("utf-8")) == {
+    # the module docstring's third record, field for field, in trends.jsonl
+    assert json.loads((tmp_path / "trends.jsonl").read_text("utf-8")) == {
         "timestamp": "2026-12-15T21:55:32.491Z", "drive": "x-axis", "node_id": 1, "fault": "trend",
         "action": "trend", "metric": None, "message": "TREND x-axis (node 1): R +3.1 %, kE -0.4 %, J +1.2 %",
         "cause": None, "freeze": None, "drift": {"R": 0.031, "kE": -0.004, "J": 0.012}}
-    assert FaultHistory(tmp_path).recent(1) == [trend]
+    assert FaultHistory(tmp_path, filename=TRENDS_FILENAME).recent(1) == [trend]
+    assert [p.name for p in tmp_path.iterdir()] == ["trends.jsonl"]
 
 
 @pytest.mark.parametrize("drift", [None, {}])
 def test_a_trend_without_a_drift_is_refused_and_read_as_an_unreadable_line(tmp_path, drift):
     with pytest.raises(ValueError, match="drift"):
         HistoryRecord("2026-12-15T21:55:32.491Z", "x-axis", 1, "trend", TREND, None, "TREND", drift=drift)
-    (tmp_path / "history.jsonl").write_text(json.dumps(
+    (tmp_path / "trends.jsonl").write_text(json.dumps(
         {"timestamp": "2026-12-15T21:55:32.491Z", "drive": "x-axis", "node_id": 1, "fault": "trend",
          "action": "trend", "metric": None, "message": "TREND", "drift": drift}) + "\n")
-    h = FaultHistory(tmp_path)
+    h = FaultHistory(tmp_path, filename=TRENDS_FILENAME)
     assert h.recent(10) == [] and h.skipped_lines == 1
 
 
-def test_recent_of_the_fault_actions_passes_over_the_trends(tmp_path):
-    trends = [HistoryRecord(f"2024-05-01T12:01:0{i}.000Z", "x-axis", 3, "trend", TREND, None, "TREND",
-                            drift={"R": 0.01 * i}) for i in range(3)]
-    with FaultHistory(tmp_path) as h:
-        for e in (event(0), event(1, CLEAR), *trends):
-            h.append(e)
-    assert FaultHistory(tmp_path).recent(2, FAULT_ACTIONS) == [event(0), event(1, CLEAR)]
-    assert FaultHistory(tmp_path).recent(2) == trends[1:]
+def a_trend(i: int) -> HistoryRecord:
+    return HistoryRecord(f"2024-05-01T12:01:0{i}.000Z", "x-axis", 3, "trend", TREND, None, "TREND", drift={"R": 0.03})
+
+
+def test_each_file_takes_its_own_actions_and_reads_the_others_as_unreadable_lines(tmp_path):
+    faults, trends = FaultHistory(tmp_path), FaultHistory(tmp_path, filename=TRENDS_FILENAME)
+    with pytest.raises(ValueError, match="history.jsonl holds"):
+        faults.append(a_trend(0))
+    for action in (RAISE, CLEAR):
+        with pytest.raises(ValueError, match="trends.jsonl holds"):
+            trends.append(event(0, action))
+    assert list(tmp_path.iterdir()) == []  # refused before a byte is written
+    with pytest.raises(ValueError, match="filename"):
+        FaultHistory(tmp_path, filename="other.jsonl")
+    # each file with a line of the other's, as a hand or an old build may have put there: skipped and counted
+    (tmp_path / "history.jsonl").write_text(event(0).to_json() + "\n" + a_trend(1).to_json() + "\n")
+    (tmp_path / "trends.jsonl").write_text(event(2, CLEAR).to_json() + "\n" + a_trend(3).to_json() + "\n")
+    assert faults.recent(10) == [event(0)] and faults.skipped_lines == 1
+    assert trends.recent(10) == [a_trend(3)] and trends.skipped_lines == 1
 
 
 def test_newline_in_a_message_does_not_split_the_record(tmp_path):
@@ -273,6 +285,37 @@ def test_rotation_keeps_n_files_and_recent_spans_them(tmp_path):
     assert h.skipped_lines == 0
 
 
+def test_a_day_of_trends_of_three_drives_rotates_no_raise_out_of_the_history(tmp_path):
+    def trend(minutes: int, drive: int) -> HistoryRecord:
+        """Of fixed width: x-, y- or z-axis, node 1 to 3, at 2024-05-01 00:00 + ``minutes`` (to 24:00)."""
+        day, hour, minute = 1 + minutes // 1440, minutes % 1440 // 60, minutes % 60
+        name = "xyz"[drive] + "-axis"
+        return HistoryRecord(f"2024-05-0{day}T{hour:02d}:{minute:02d}:00.000Z", name, drive + 1, TREND, TREND,
+                             None, f"TREND {name} (node {drive + 1}): R +3.1 %", drift={"R": 0.031})
+
+    # bounds of 24 trend lines a file and two backups, for the faults and the trends alike: 72 trends in all,
+    # where the day has 144 ten-minute trends of each of three drives, 432; had they shared the one file, the
+    # raise of 00:00 would have rotated out with the oldest of them, and a restart forgotten the active fault
+    size = len(trend(10, 0).to_json()) + 1
+    bounds = {"max_bytes": 24 * size, "backups": 2}
+    raised = HistoryRecord("2024-05-01T00:00:00.000Z", "y-axis", 2, "limit_exceeded", RAISE, 1.25, "RAISE")
+    with FaultHistory(tmp_path, **bounds) as faults, FaultHistory(tmp_path, filename=TRENDS_FILENAME,
+                                                                  **bounds) as trends:
+        faults.append(raised)
+        for minutes in range(10, 1441, 10):
+            for drive in range(3):
+                trends.append(trend(minutes, drive))
+    assert FaultHistory(tmp_path, **bounds).active() == [raised]
+    assert (tmp_path / "history.jsonl").read_text("utf-8") == raised.to_json() + "\n"
+    # 432 = 18 files of 24: the last three full, 72 trends, the last 24 ten-minute slots: 20:10 to 24:00
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "history.jsonl", "trends.jsonl", "trends.jsonl.1", "trends.jsonl.2"]
+    kept = FaultHistory(tmp_path, filename=TRENDS_FILENAME, **bounds).recent(1000)
+    assert kept == [trend(minutes, drive) for minutes in range(20 * 60 + 10, 1441, 10) for drive in range(3)]
+    assert (kept[0].timestamp, kept[0].drive, kept[-1].timestamp, kept[-1].drive) == (
+        "2024-05-01T20:10:00.000Z", "x-axis", "2024-05-02T00:00:00.000Z", "z-axis")
+
+
 def test_rotation_with_no_backups_keeps_only_the_current_file(tmp_path):
     size = line_size(tmp_path)
     d = tmp_path / "h"
@@ -420,12 +463,13 @@ def test_active_faults_are_the_raises_not_cleared_since(tmp_path):
     assert h.skipped_lines == 1
 
 
-def test_a_trend_is_neither_a_raise_nor_a_clear_to_the_active_faults(tmp_path):
+def test_a_trend_in_history_jsonl_is_an_unreadable_line_neither_a_raise_nor_a_clear(tmp_path):
     def trend(second, drive, fault):
         return line(second, drive, fault, "trend")[:-2] + ', "drift": {"R": 0.03}}\n'
 
-    # a trend after a raise keeps it active; one whose fault names a fault kind (not as the daemon writes
-    # them, "trend") neither clears that fault nor raises it
+    # trends in history.jsonl, as the trend records' first builds wrote them (never released):
+    # four unreadable lines; the one after a raise keeps it active, those whose fault names a fault kind
+    # (not as the daemon wrote them, "trend") neither clear that fault nor raise it
     (tmp_path / "history.jsonl").write_text(
         line(1, "x-axis", "no_data", "raise") + trend(2, "x-axis", "trend") + trend(3, "x-axis", "no_data")
         + trend(4, "y-axis", "unidentifiable") + line(5, "y-axis", "no_data", "raise")
@@ -433,7 +477,7 @@ def test_a_trend_is_neither_a_raise_nor_a_clear_to_the_active_faults(tmp_path):
     h = FaultHistory(tmp_path)
     assert [(r.drive, r.fault, r.action, r.timestamp[-7:]) for r in h.active()] == [
         ("x-axis", "no_data", "raise", "01.000Z")]
-    assert h.skipped_lines == 0
+    assert h.skipped_lines == 4
 
 
 def test_active_faults_are_read_across_the_rotated_files_oldest_first(tmp_path):

@@ -41,7 +41,7 @@ from . import positive_float, positive_int, seconds
 from ..freeze.recorder import DEFAULT_AFTER, DEFAULT_BEFORE, FreezeRecorder
 from ..freeze.store import DEFAULT_MAX_FILES, DEFAULT_MAX_MB, FREEZE_DIRECTORY, FreezeStore
 from ..heartbeat import DEFAULT_HEARTBEAT_MS, MAX_HEARTBEAT_MS
-from ..history import CLEAR, FAULT_ACTIONS, TRENDS_FILENAME, FaultHistory, HistoryRecord, state_directory, utc_timestamp
+from ..history import CLEAR, TRENDS_FILENAME, FaultHistory, HistoryRecord, state_directory, utc_timestamp
 from ..liveview import LiveView
 from ..notify import Notifier, WatchdogPacer
 from ..pipeline import Pipeline
@@ -60,7 +60,7 @@ FAULTY_AXIS = 1  # the second profile
 FAULT_CYCLES = 3  # the faulty axis loops over three cycles, the fault in the second
 JAM_TORQUE_SHARE = 1.5  # of the stall torque kM * I_max: more than the motor can give
 SUBSTEPS = 5  # the drives' controllers at five times the telemetry rate keep the demo's start short
-HISTORY_LINES = 10  # raises and clears read back from the history at start
+HISTORY_LINES = 10  # events read back from the history at start
 
 log = logging.getLogger(__name__)
 
@@ -298,7 +298,7 @@ def run_daemon(args: argparse.Namespace) -> int:
     daemon = Daemon(lambda ids: open_bus(settings, ids), pipeline, settings.describe(), settings.bitrate,
                     options, hooks, clock=clock, link_up=link_up, observers=observers, freeze=freeze)
     if history is not None:
-        for old in history.recent(HISTORY_LINES, FAULT_ACTIONS):
+        for old in history.recent(HISTORY_LINES):
             daemon.engine.status.add_event(start, 6, f"history {old.timestamp} {old.action.upper()} {old.drive} "
                                            f"{old.fault}")
     if freeze is not None and freeze.store.removed_parts:
