@@ -11,7 +11,7 @@ from dcdiag_daemon.core.regression import (
     ChannelNoise,
     Window,
     electrical_row,
-    mechanical_row,
+    step_weights,
 )
 
 
@@ -22,7 +22,6 @@ def test_rows_by_hand():
     # a window of 2 ms: integral I = 3 A*ms, integral omega = 200 rad/s * ms, I from 1 A to 2 A
     phi = electrical_row(1.0, 2.0, 3e-3, 0.2, 2e-3)
     assert phi == pytest.approx((1.5, 500.0, 100.0))
-    assert mechanical_row(3e-3, 0.2, 2e-3) == pytest.approx((1.5, -100.0, -1.0))
 
 
 def test_a_window_of_two_steps_by_hand():
@@ -41,6 +40,36 @@ def test_a_window_of_two_steps_by_hand():
     assert not w.push(4.0, 40.0, 1.0)
     assert w.push(4.0, 40.0, 1.0)
     assert w.mechanical_value == 0.0 and w.electrical_value == pytest.approx(1.0)
+
+
+def test_modulated_step_weights_by_hand():
+    # v_j proportional to u (1 - u) at u = (j + 1/2) / n, summing to n: n = 3 gives u = 1/6, 1/2, 5/6,
+    # u (1 - u) = 5/36, 9/36, 5/36, so v = 3 * (5, 9, 5) / 19; plain weights are all 1
+    assert step_weights(3, True) == pytest.approx([15 / 19, 27 / 19, 15 / 19])
+    assert step_weights(3, False) == [1.0, 1.0, 1.0]
+    assert sum(step_weights(50, True)) == pytest.approx(50.0)
+
+
+def test_a_modulated_window_of_three_steps_by_hand():
+    # v = (15, 27, 15) / 19 (above), span S = 3 ms.  Summed by parts the value is sum_k alpha_k omega_k with
+    # alpha_k = (v_k-1 - v_k) / S: (-15, -12, 12, 15) / (19 S); the integrals weigh reading k by
+    # beta_k = T (v_k-1 + v_k) / (2 S): (15, 42, 42, 15) / 114
+    w = Window(length=3, step=1e-3, modulated=True)
+    for i, omega in ((1.0, 0.0), (1.0, 3.0), (1.0, 6.0), (1.0, 9.0)):
+        w.push(i, omega, 0.0)
+    # a constant acceleration of 3000 rad/s^2: (-12*3 + 12*6 + 15*9) / (19 * 3 ms) = 171 / 57e-3 = 3000, as the
+    # end-point difference gives it; the weighted mean speed (42*3 + 42*6 + 15*9) / 114 = 4.5
+    assert w.mechanical_value == pytest.approx(3000.0)
+    assert w.mechanical_regressors == pytest.approx((1.0, -4.5, -1.0))
+    # a speed that jumps in the last step only: the steps weigh the jump by v_2 = 15/19, the end-point difference
+    # by 1 (9 / 3 ms = 3000)
+    w = Window(length=3, step=1e-3, modulated=True, speed_noise=ChannelNoise(0.0, 1.0))
+    for omega in (0.0, 0.0, 0.0, 9.0):
+        w.push(1.0, omega, 0.0)
+    assert w.mechanical_value == pytest.approx(15 / 19 * 9.0 / 3e-3)
+    # white speed noise of sigma 1: var = sum alpha_k^2 = (15^2 + 12^2 + 12^2 + 15^2) / (19 S)^2 = 738 / (361 S^2),
+    # against 2 / S^2 for the end-point difference
+    assert w.mechanical_variance((0.0, 0.0, 0.0)) == pytest.approx(738 / 361 / 3e-3**2)
 
 
 def test_a_window_restarts_at_a_gap_and_at_nan():
@@ -85,7 +114,8 @@ def test_the_rows_of_a_linear_motion_satisfy_both_equations():
         assert np.dot(e_phi, [r, l, ke]) == pytest.approx(e_y, rel=1e-12)
 
 
-def test_row_variances_match_monte_carlo_of_the_channel_noise():
+@pytest.mark.parametrize("modulated", [False, True])
+def test_row_variances_match_monte_carlo_of_the_channel_noise(modulated):
     # the variance formulas against the spread of the rows of noisy readings (eq. 8: sigma = h |x| / 3,
     # plus a floor)
     rng = np.random.default_rng(1)
@@ -97,7 +127,7 @@ def test_row_variances_match_monte_carlo_of_the_channel_noise():
 
     def window():
         return Window(length=10, step=1e-3, current_noise=ChannelNoise(h_i, floor_i),
-                      speed_noise=ChannelNoise(h_w, floor_w))
+                      speed_noise=ChannelNoise(h_w, floor_w), modulated=modulated)
 
     for _ in range(20000):
         w = window()
@@ -141,6 +171,26 @@ def test_an_rls_step_by_hand():
     assert rls.theta == pytest.approx([15 / 11, 16 / 11])
     assert np.array(rls.covariance) == pytest.approx(np.array([[5 / 11, -2 / 11], [-2 / 11, 3 / 11]]))
     assert rls.held_information == [[0.0, 0.0], [0.0, 0.0]] and rls.held_vector == [0.0, 0.0]
+
+
+def test_a_row_not_counted_moves_theta_but_not_the_residual_variance():
+    # one parameter, a prior of variance 1e6 at 0: row y = 1 sets theta ~ 1 (its residuals e_prior * e_post ~ 1e-6);
+    # y = 3 with P ~ 1: gain 1/2, theta = 2, e_prior * e_post = 2 * 1; residual variance 2 / (2 rows - 1)
+    def fit():
+        rls = RecursiveLeastSquares([0.0], [1e6])
+        rls.update([1.0], 1.0)
+        rls.update([1.0], 3.0)
+        return rls
+    rls = fit()
+    assert rls.residual_variance == pytest.approx(2.0, rel=1e-5)
+    # y = 10, P ~ 1/2: gain 1/3, theta = 2 + 8/3 = 14/3 either way; counted, e_prior * e_post = 8 * 16/3 joins
+    # the cost: (2 + 128/3) / 2 = 22.33; not counted, the residual variance stays 2
+    counted, left_out = fit(), fit()
+    counted.update([1.0], 10.0)
+    left_out.update([1.0], 10.0, counted=False)
+    assert counted.theta == pytest.approx([14 / 3], rel=1e-5) and left_out.theta == counted.theta
+    assert counted.residual_variance == pytest.approx((2 + 128 / 3) / 2, rel=1e-5)
+    assert left_out.residual_variance == pytest.approx(2.0, rel=1e-5)
 
 
 def test_an_rls_step_with_forgetting_by_hand():

@@ -33,6 +33,16 @@ The trapezoid rule errs only where a signal bends within one step (a current
 loop faster than T); ``DEFAULT_WINDOW`` keeps windows short beside a ramp
 (about 100 ms) and long beside a step.
 
+The mechanical row may also weigh each step's equation by v_j, a
+modulating function zero at the window's ends (``step_weights``); summed by
+parts, sum_j v_j (omega_j+1 - omega_j) = -sum_k (v_k - v_k-1) omega_k, so that
+every speed reading carries the acceleration, not only the two ends, and the
+model stays exact (the integrals weigh the readings by v as well).  Over
+n steps white speed noise then gives the value about 6/n of the end-point
+difference's variance.  The online mechanical estimate uses it (``Window``'s
+``modulated``); ``identify`` keeps the plain rows, whose step intervals its
+held-command stretches count.
+
 The noise a row carries follows from the channels' accuracies (eq. 8:
 sigma_i = h_i*|x_i|/3, ``ChannelNoise``): ``Window`` sums the readings'
 variances with the weights the trapezoid gives them, and its
@@ -94,12 +104,23 @@ def electrical_row(current_start: float, current_end: float, current_integral: f
     return [current_integral / span, (current_end - current_start) / span, speed_integral / span]
 
 
-def mechanical_row(current_integral: float, speed_integral: float, span: float) -> list[float]:
-    """The regressors of the mechanical equation over a window, for theta_m = [kM/J, kfr/J, M/J].
+def step_weights(length: int, modulated: bool) -> list[float]:
+    """The weight v_j of each step's equation in a mechanical row of ``length`` steps; they sum to ``length``.
 
-    Its value is ``(speed_end - speed_start) / span``, the mean acceleration.
+    Plain (all 1): the row is the equation integrated over the window, its
+    value the end-point difference (omega_b - omega_a) / span, which only two
+    readings carry.  Modulated, v_j proportional to u (1 - u) at the step's
+    middle u = (j + 1/2) / length (a modulating function, zero at both ends):
+    summed by parts, the value becomes a weighted sum of every reading of
+    omega, the model still exact, and its variance from white speed noise
+    about 6 / length of the end-point difference's (12 sigma^2 / (n span^2)
+    against 2 sigma^2 / span^2): over 50 steps, 8 times the information per row.
     """
-    return [current_integral / span, -speed_integral / span, -1.0]
+    if not modulated:
+        return [1.0] * length
+    shape = [(j + 0.5) / length * (1.0 - (j + 0.5) / length) for j in range(length)]
+    total = sum(shape)
+    return [length * v / total for v in shape]
 
 
 class ChannelNoise:
@@ -134,7 +155,8 @@ class Window:
     """
 
     def __init__(self, length: int = DEFAULT_WINDOW, step: float = 1e-3,
-                 current_noise: ChannelNoise | None = None, speed_noise: ChannelNoise | None = None):
+                 current_noise: ChannelNoise | None = None, speed_noise: ChannelNoise | None = None,
+                 modulated: bool = False):
         if length < 1:
             raise ValueError(f"a window needs at least 1 step; got {length}")
         if not step > 0.0:
@@ -142,6 +164,14 @@ class Window:
         self.length = length
         self.step = step
         self.span = length * step
+        # The mechanical row weighs each step's equation by v_j (``step_weights``); reading k then enters
+        # the value with alpha_k and the integrals with beta_k (summation by parts, v_-1 = v_n = 0).
+        v = step_weights(length, modulated)
+        self._alpha = [((v[k - 1] if k > 0 else 0.0) - (v[k] if k < length else 0.0)) / self.span
+                       for k in range(length + 1)]
+        self._beta = [0.5 * step * ((v[k - 1] if k > 0 else 0.0) + (v[k] if k < length else 0.0)) / self.span
+                      for k in range(length + 1)]
+        self._jump_weight = [0.5 * step * vj / self.span for vj in v]  # a step's trapezoid error in the row
         self.current_noise = current_noise if current_noise is not None else ChannelNoise(0.0)
         self.speed_noise = speed_noise if speed_noise is not None else ChannelNoise(0.0)
         # a new list per closed window, never changed after: a caller may keep the rows it is given
@@ -156,6 +186,9 @@ class Window:
         # noise: variance of the integrals (sum of (trapezoid weight)^2 * variance) and of the end readings
         self._current_integral_var = self._speed_integral_var = 0.0
         self._current_start_var = self._current_end_var = self._speed_start_var = self._speed_end_var = 0.0
+        # the mechanical row's sums: value, mean I and mean omega (weighted), and its noise's quadratic form in b
+        self._m_value = self._m_current = self._m_speed = 0.0
+        self._m_value_var = self._m_cross_var = self._m_speed_var = self._m_current_var = 0.0
 
     def reset(self) -> None:
         """Drop the open window."""
@@ -181,6 +214,7 @@ class Window:
         self._current_last, self._speed_last, self._voltage = current, speed, voltage
         self._steps += 1
         var_i, var_w = self.current_noise.variance(current), self.speed_noise.variance(speed)
+        self._mechanical_reading(self._steps, current, speed, var_i, var_w, jump / half)
         if self._steps < self.length:  # an inner reading: trapezoid weight T
             self._current_integral_var += t * t * var_i
             self._speed_integral_var += t * t * var_w
@@ -192,8 +226,8 @@ class Window:
         self.electrical_regressors = electrical_row(self._current_start, current, self._current_integral,
                                                     self._speed_integral, span)
         self.electrical_value = self._voltage_integral / span  # nan if any voltage was missing
-        self.mechanical_regressors = mechanical_row(self._current_integral, self._speed_integral, span)
-        self.mechanical_value = (speed - self._speed_start) / span
+        self.mechanical_regressors = [self._m_current, -self._m_speed, -1.0]
+        self.mechanical_value = self._m_value
         self._steps = -1  # the next window begins at the next reading: no reading shared
         return True
 
@@ -208,6 +242,25 @@ class Window:
         self._current_integral_var = half * half * self._current_start_var
         self._speed_integral_var = half * half * self._speed_start_var
         self._current_integral = self._speed_integral = self._voltage_integral = 0.0
+        self._m_value = self._m_current = self._m_speed = 0.0
+        self._m_value_var = self._m_cross_var = self._m_speed_var = self._m_current_var = 0.0
+        self._mechanical_reading(0, current, speed, self._current_start_var, self._speed_start_var, 0.0)
+
+    def _mechanical_reading(self, k: int, current: float, speed: float, var_i: float, var_w: float,
+                            jump: float) -> None:
+        """Reading k of the open window into the mechanical row's sums; ``jump`` the current's change over the
+        step before it (the trapezoid's own error, as for the integrals: uniform within |v T dI / 2|)."""
+        alpha, beta = self._alpha[k], self._beta[k]
+        self._m_value += alpha * speed
+        self._m_current += beta * current
+        self._m_speed += beta * speed
+        self._m_value_var += alpha * alpha * var_w
+        self._m_cross_var += alpha * beta * var_w
+        self._m_speed_var += beta * beta * var_w
+        self._m_current_var += beta * beta * var_i
+        if k > 0:
+            error = self._jump_weight[k - 1] * jump
+            self._m_current_var += error * error / 3.0
 
     def electrical_variance(self, theta: Sequence[float]) -> float:
         """Variance of the last electrical row's residual that the channels' noise causes, at theta_e = ``theta``.
@@ -228,18 +281,12 @@ class Window:
     def mechanical_variance(self, theta: Sequence[float]) -> float:
         """Variance of the last mechanical row's residual that the channels' noise causes, at theta_m = ``theta``.
 
-        The speed end readings enter the value (omega_b - omega_a) / span and,
-        with weight T/2, the regressor -mean omega; the current readings
-        enter (kM/J) * mean I.
+        residual = value - a*(mean I) + b*(mean omega) + M/J: each speed
+        reading enters the value (alpha_k) and the mean omega (beta_k), hence
+        the cross term; the current readings enter (kM/J) * mean I.
         """
-        span2 = self.span * self.span
         a, b = theta[0], theta[1]
-        var_value = (self._speed_start_var + self._speed_end_var) / span2
-        var_mean_w = self._speed_integral_var / span2
-        var_mean_i = self._current_integral_var / span2
-        # residual = value - a*mean I + b*mean omega; cov(value, mean omega) from the shared end readings
-        cov = 0.5 * self.step * (self._speed_end_var - self._speed_start_var) / span2
-        return var_value + b * b * var_mean_w + 2.0 * b * cov + a * a * var_mean_i
+        return self._m_value_var + 2.0 * b * self._m_cross_var + b * b * self._m_speed_var + a * a * self._m_current_var
 
 
 class RecursiveLeastSquares:
@@ -286,10 +333,12 @@ class RecursiveLeastSquares:
         self._scale = [0.0] * n
         self._lower = [0.0] * (n * n)
 
-    def update(self, phi: list[float], y: float, weight: float = 1.0) -> bool:
+    def update(self, phi: list[float], y: float, weight: float = 1.0, counted: bool = True) -> bool:
         """One row; returns ``excited``: True if theta and P were updated, False if held.
 
         A row with a non-finite entry or a weight that is not positive is ignored (returns False).
+        A row not ``counted`` (an outlier whose value the caller clipped) updates theta and P but not
+        ``residual_variance``: its clipped error would say the rows scatter more than they do.
         """
         # Once per window (setup.py compiles it): plain loops over lists kept from the start, no
         # generator, comprehension or list made per row; the sums keep the order of sum(): results
@@ -336,9 +385,10 @@ class RecursiveLeastSquares:
         prediction = 0.0
         for i in range(n):
             prediction += phi[i] * theta[i]
-        posterior = y - prediction
-        self._cost = lam * self._cost + weight * error * posterior
-        self._count = lam * self._count + 1.0
+        if counted:
+            posterior = y - prediction
+            self._cost = lam * self._cost + weight * error * posterior
+            self._count = lam * self._count + 1.0
         self.updates += 1
         return True
 
