@@ -19,7 +19,7 @@ revised where another hypothesis's t_h exceeds its own by CHANGE_SIGMAS^2
 over CONFIRM_SECONDS (the mechanical fit follows a change later).  An
 equation's changes count once its fit has a level (``settled``: some seconds
 of excited motion after the start; the mechanical fit learns only where the
-plan accelerates the drive): until then they are unknown, and the
+load is known or the plan accelerates the drive): until then they are unknown, and the
 signatures are fitted to the other equation's alone.
 
 Beside the estimates, the measuring-system check (kind 2, angle against
@@ -38,7 +38,7 @@ CHANGE_SIGMAS standard errors, an overload (LOAD).  A drop of J (the inertia
 signature with s < 0) is a load that came off the shaft: lost load (LOAD);
 a rise of J is INERTIA.  Friction is named only where it rises: wear and
 a lack of lubrication raise it, and a drop of kfr/J alone is what a lost
-load leaves while the fast fit's kM/J, learnt only in ramps, catches up.
+load leaves while the fast fit's kM/J, learnt in ramps, catches up.
 """
 
 from __future__ import annotations
@@ -324,7 +324,7 @@ class Isolation:
                 current = candidate
         elif 0 <= current < len(SIGNATURES) and learnt:
             # revised where another signature explains the changes better by CHANGE_SIGMAS^2 (the likelihood ratio
-            # of the two): the mechanical fit, learning in accelerations only, follows a change seconds after the
+            # of the two): the mechanical fit, learning where the load is known, follows a change seconds after the
             # electrical, and until it does an R that moved alone and a current gain look alike
             if best >= 0 and best != current and best_t - self.statistics[current] > CHANGE_SIGMAS * CHANGE_SIGMAS:
                 if self._confirm(best, span):

@@ -15,19 +15,22 @@ not tell the parameters apart (a cruise at one speed and current).
   a constant voltage, 0 on a healthy drive: it is where a current-sensor
   offset b shows (-R*b) and a speed-sensor offset o (-kE*o), instead of
   being smeared over R and kE (docs/signatures.md).
-- ``MechanicalEstimate``: theta_m = [kM/J, kfr/J, M/J] over rows of 50 ms
-  (the mean acceleration over a window is an end-point difference: its noise
-  falls with the window's span, and friction is a small share of the
-  torque).  The load M is an unknown input that a cutting cycle switches on
-  and off, so M/J is not a parameter of the drive but a random walk inside
-  the fit (``LOAD_WALK_SHARE`` of the stall acceleration per second), and a
-  row that the fit's prediction cannot explain (beyond
-  ``LOAD_STEP_SIGMAS``: the load stepped within it) reopens M/J to its
-  prior where the drive does not accelerate (``MechanicalEstimate._admit``).
-  kM/J and kfr/J are learnt only from rows in which the plan moved (a
-  commanded acceleration): at a constant plan a load step's transient
-  accelerates the drive too, and would be read as kM/J; such a row gives
-  the load alone, and the fit is "not excited" there.
+- ``MechanicalEstimate``: theta_m = [kM/J, kfr/J, M/J] over modulated rows
+  of 50 ms (``regression.step_weights``: every speed reading of the window
+  carries the acceleration, not only its two ends: 8 times the information
+  of the end-point difference; friction is a small share of the torque).
+  The load M is an unknown input that a cutting cycle switches on and off,
+  so M/J is not a parameter of the drive but a random walk inside the fit
+  (``LOAD_WALK_SHARE`` of the stall acceleration per second).  It is known
+  where it was measured at rest and has not stepped since (``anchored``):
+  there every row is learnt, the rows of a move once the next row at a
+  constant plan shows that no load stepped within it (a load step and a
+  change of friction, the same torque at one speed, are told apart by the
+  move's rows: ``_stepped``); so a change of J is learnt from the first
+  ramp after it, and kfr/J from the cruises at different speeds.  Where
+  the load is not known, a row gives the load alone: at a constant plan a
+  load step's transient accelerates the drive too, and would be read as
+  kM/J (``MechanicalEstimate._fit``).
 
 A change is the fast estimate's departure from the level: the slow fit as
 it was some seconds ago (``LEVEL_DELAY`` snapshots, one per
@@ -58,10 +61,13 @@ INITIAL_SHARE: Final = 0.5  # the prior's standard deviation, as a share of each
 LEVEL_SECONDS: Final = 1.0  # of learnt windows between two snapshots of the slow fit
 LEVEL_DELAY: Final = 3  # the level is the slow fit as it was this many snapshots ago
 MECHANICAL_WINDOW: Final = 5 * DEFAULT_WINDOW
-LOAD_WALK_SHARE: Final = 0.005  # sigma of the load's random walk per s, a share of the stall acceleration
+LOAD_WALK_SHARE: Final = 0.001  # sigma of the load's random walk per s, a share of the stall acceleration
 REGRESSION_FLOOR_SHARE: Final = 0.1
 """A row's readings are never counted as better than those at this share of full scale (I_max, w_max): see _noises."""
 LOAD_STEP_SIGMAS: Final = 5.0  # a row this far from the prediction: the load stepped within it
+INFORMED_SHARE: Final = 0.05  # kM/J known this well (a quarter of J's band of +-20 %): a load can be anchored
+COUNTED_SIGMAS: Final = 3.0  # a mechanical row further off than this is left out of the fit's residual variance
+PENDING_ROWS: Final = 40  # an anchored move's rows kept until a row at a constant plan tells whether its load stepped
 
 R_INDEX: Final = 0
 L_INDEX: Final = 1
@@ -70,6 +76,11 @@ OFFSET_INDEX: Final = 3  # U0 (V)
 KM_J_INDEX: Final = 0
 KFR_J_INDEX: Final = 1
 LOAD_INDEX: Final = 2  # M/J
+# how a mechanical row is learnt (MechanicalEstimate._fit): in full, with its error clipped, or the load alone
+_CLEAN: Final = 0
+_CLIPPED: Final = 1
+_LOAD_ALONE: Final = 2
+_REOPENED: Final = 3  # clipped, the load reopened to its prior first
 
 
 def _inflation(fit: RecursiveLeastSquares) -> float:
@@ -110,6 +121,7 @@ class ParameterEstimate:
         self._phi: list[float] = [0.0] * n
         self._y = math.nan
         self._learnt_value = math.nan  # the value a fit learns: _y, or what _admit makes of it
+        self._counted = True  # whether the row counts in the fit's residual variance: False where _admit clipped it
 
     def reset(self) -> None:
         self.window.reset()
@@ -129,6 +141,7 @@ class ParameterEstimate:
     def _admit(self, fit: RecursiveLeastSquares, variance: float) -> bool:
         """Whether ``fit`` learns the row, and what value (``_learnt_value``); a subclass may move its state first."""
         self._learnt_value = self._y
+        self._counted = True
         return True
 
     def _load_alone_row(self) -> bool:
@@ -144,14 +157,18 @@ class ParameterEstimate:
             return False
         if not self._row():
             return False
-        fast, slow = self.fast, self.slow
-        var_fast, var_slow = self._variance(fast.theta), self._variance(slow.theta)
+        var_fast, var_slow = self._variance(self.fast.theta), self._variance(self.slow.theta)
         if not (var_fast > 0.0 and var_slow > 0.0):  # readings of exactly 0 at rest, no resolution known: no row
             return False
-        learnt = self._admit(fast, var_fast) and fast.update(self._phi, self._learnt_value, 1.0 / var_fast)
+        return self._fit(var_fast, var_slow)
+
+    def _fit(self, var_fast: float, var_slow: float) -> bool:
+        """Both fits learn the row ``_phi``, ``_y`` (its residual's variance at each fit's theta given)."""
+        fast, slow = self.fast, self.slow
+        learnt = self._admit(fast, var_fast) and fast.update(self._phi, self._learnt_value, 1.0 / var_fast, self._counted)
         # a change stops the slow fit only once a level is there to measure it from: before, the fit settles
         if not ((self.changing or self.hold) and self.settled):
-            if self._admit(slow, var_slow) and slow.update(self._phi, self._learnt_value, 1.0 / var_slow) \
+            if self._admit(slow, var_slow) and slow.update(self._phi, self._learnt_value, 1.0 / var_slow, self._counted) \
                     or self._load_alone_row():
                 self._snapshot()
         if learnt:
@@ -274,7 +291,7 @@ class MechanicalEstimate(ParameterEstimate):
     def __init__(self, profile: DriveProfile, current_resolution: float = 0.0, speed_resolution: float = 0.0):
         m = profile.motor
         current, speed = _noises(profile, current_resolution, speed_resolution)
-        window = Window(MECHANICAL_WINDOW, profile.step, current, speed)
+        window = Window(MECHANICAL_WINDOW, profile.step, current, speed, modulated=True)
         a, b = m.kM / m.J, m.kfr / m.J
         stall = a * profile.limits.current  # the acceleration of the stall torque kM*I_max, rad/s^2
         self._load_prior = stall * stall
@@ -286,8 +303,16 @@ class MechanicalEstimate(ParameterEstimate):
         self._plan_low = math.inf  # the planned speed's range over the open window
         self._plan_high = -math.inf
         self.commanded = True  # whether the plan moved within the last row (or no plan is known)
+        self._at_rest = False  # whether the plan stood at 0 over the last row
+        self.anchored = False  # whether the load is known: measured at rest, no step seen since (_fit)
+        self._kind = _CLIPPED  # how _admit takes the row (_fit): _CLEAN, _CLIPPED or _LOAD_ALONE
+        self._memory_rows = int(round(FAST_MEMORY / window.span))
+        self._pending: list[list[float]] = []  # an anchored move's rows: [phi_0, phi_1, phi_2, y, var_fast, var_slow]
 
     def update(self, sample: Sample) -> bool:
+        if not sample.continuous:  # a gap: the load may have stepped unseen
+            self._pending.clear()
+            self.anchored = False
         p = sample.planned_speed
         if p < self._plan_low:
             self._plan_low = p
@@ -302,57 +327,174 @@ class MechanicalEstimate(ParameterEstimate):
         low, high = self._plan_low, self._plan_high
         self._plan_low, self._plan_high = math.inf, -math.inf
         # a plan that moved by more than the speed reading can tell: the drive was told to accelerate
+        noise = w.speed_noise.variance(0.0)
         self.commanded = not high >= low or (high - low) ** 2 > w.speed_noise.variance(high)
+        self._at_rest = not self.commanded and high * high <= noise and low * low <= noise
         return True
 
     def _variance(self, theta: list[float]) -> float:
         return self.window.mechanical_variance(theta)
 
-    def _admit(self, fit: RecursiveLeastSquares, variance: float) -> bool:
-        """Walk the load; a row at a constant plan, or without acceleration, tells the load alone.
+    def _fit(self, var_fast: float, var_slow: float) -> bool:
+        """Learn the row, keep it until its move is known to have kept its load, or take the load alone from it.
 
-        At a constant plan (cruise, standstill) the row reads
-        (kM/J)*I = (kfr/J)*omega + M/J + (a load step's transient) at one
-        speed: with the load free to step (a cutting cycle, a conveyor) it
-        cannot tell kM/J or kfr/J from the load (a load step at a cruise learnt
-        as kM/J made the 100 W servo's kM/J fall by 97 %), so it gives the load
-        alone (``_load_alone``) and the fit does not learn (False).  A
-        commanded row without acceleration (its mean within
-        ``LOAD_STEP_SIGMAS`` of the row's noise) reopens M/J to its prior, so
-        that the row moves the load alone.  Where the drive accelerates, a
-        change of J (the acceleration's factor) explains it as well as a load
-        step: the row is learnt with its error clipped to ``LOAD_STEP_SIGMAS``,
-        so that a change of kM/J that every ramp repeats is learnt within a
-        few ramps, and a load step at a ramp moves kM/J by about one standard
-        error until the next cruise row reopens the load.
+        Once the fit knows kM/J (``_informed``), the load is known where it
+        was measured at rest (the row reads it alone) and has not stepped
+        since (``anchored``).  The rows of a move from there wait
+        (``_pending``) for the next row at a constant plan: if that row
+        agrees with the load (``_stepped``), none stepped in between and the
+        move's rows are learnt in full, so that a change of J (the factor of
+        every ramp's acceleration) is learnt from the first ramp after it;
+        and while the load stays known, the rows at a constant plan are
+        learnt in full too, so that kfr/J is learnt from cruises at different
+        speeds (at one speed friction is a torque like a load: only a load
+        known not to have stepped tells them apart).  If it does not agree,
+        the load stepped somewhere in the move (a cut that starts at the end
+        of a ramp, a conveyor's next load): its rows are learnt clipped, as
+        before the fit knew kM/J, but for the last, in which the step most
+        likely fell.  Where
+        the load is not known every row gives the load alone.  Before the
+        fit knows kM/J, which the step test needs, a move's rows are learnt
+        at once with their error clipped: from rest with the load measured
+        there, elsewhere with the load reopened (``_admit``); the rows at a
+        constant plan give the load alone.
         """
-        p, phi = fit.covariance, self._phi
+        informed = self._informed()
+        if self.commanded:
+            if self.anchored and informed:
+                if len(self._pending) < PENDING_ROWS:
+                    phi = self._phi
+                    self._pending.append([phi[0], phi[1], phi[2], self._y, var_fast, var_slow])
+                    return False
+                self._learn_pending(_CLIPPED)  # a move too long to wait for: its load no longer known
+                self._pending.clear()
+                self.anchored = False
+            self._kind = _CLIPPED if self.anchored else _REOPENED
+        else:
+            kept = self.anchored and informed and not self._stepped(var_fast)
+            self._learn_pending(_CLEAN if kept else _CLIPPED)
+            self._pending.clear()
+            self.anchored = kept or self._at_rest
+            # at rest the row measures the load afresh
+            self._kind = _CLEAN if kept and not self._at_rest else _LOAD_ALONE
+        return super()._fit(var_fast, var_slow)
+
+    def _informed(self) -> bool:
+        """Whether the fast fit knows kM/J: within INFORMED_SHARE (one standard error, relative), from a memory
+        full of rows (FAST_MEMORY s of learnt windows; a ramp's row and the load taken at the cruise before it
+        claim to know it, whether or not the load stepped between)."""
+        a = self.fast.theta[KM_J_INDEX]
+        return (self.learnt >= self._memory_rows and a > 0.0
+                and self.fast.covariance[KM_J_INDEX][KM_J_INDEX] <= (INFORMED_SHARE * a) ** 2)
+
+    def _stepped(self, variance: float) -> bool:
+        """Whether the load stepped between the move's start and the row just closed, at a constant plan.
+
+        No: the row is within LOAD_STEP_SIGMAS of the fast fit's prediction.
+        Otherwise its departure is a load step or a change of friction, the
+        same torque at one speed; the move's rows tell them apart.  A load
+        that stepped at the move's end leaves them as predicted; a friction
+        that changed departs in all of them in proportion to their speed.
+        The likelier of the two (weighted least squares of the departures,
+        one free size each: the step's, or the change of kfr/J) decides; a
+        steady row with no move before it is a load step.
+        """
+        error, predicted = self._departure(self.fast, variance)
+        if error * error <= LOAD_STEP_SIGMAS * LOAD_STEP_SIGMAS * predicted:
+            return False
+        # friction: departure_k = d * mean omega_k (phi_1 = -mean omega) in every row; the step: 0 in the move's rows
+        step_misfit = 0.0
+        fit_speed = error * -self._phi[1] / predicted  # sums for d, from the row just closed
+        fit_norm = self._phi[1] * self._phi[1] / predicted
+        departures: list[float] = []
+        phi, y = list(self._phi), self._y
+        for row in self._pending:
+            self._phi[0], self._phi[1], self._phi[2], self._y = row[0], row[1], row[2], row[3]
+            e, v = self._departure(self.fast, row[4])
+            departures.append(e)
+            departures.append(v)
+            step_misfit += e * e / v
+            fit_speed += e * -row[1] / v
+            fit_norm += row[1] * row[1] / v
+        self._phi[0], self._phi[1], self._phi[2] = phi
+        self._y = y
+        if not self._pending or not fit_norm > 0.0:
+            return True
+        d = fit_speed / fit_norm
+        friction_misfit = (error + d * phi[1]) ** 2 / predicted
+        for k, row in enumerate(self._pending):
+            e, v = departures[2 * k], departures[2 * k + 1]
+            friction_misfit += (e + d * row[1]) ** 2 / v
+        return friction_misfit >= step_misfit
+
+    def _learn_pending(self, kind: int) -> None:
+        """Learn the pending rows, in order, as ``kind``; the row just closed is kept for its own turn.
+
+        Learnt clipped (the load stepped somewhere in the move), the last row,
+        in which the step most likely fell, is left out.
+        """
+        phi, y = list(self._phi), self._y
+        rows = self._pending if kind == _CLEAN else self._pending[:-1]
+        for row in rows:
+            self._phi[0], self._phi[1], self._phi[2], self._y = row[0], row[1], row[2], row[3]
+            self._kind = kind
+            super()._fit(row[4], row[5])
+        self._phi[0], self._phi[1], self._phi[2] = phi
+        self._y = y
+
+    def _admit(self, fit: RecursiveLeastSquares, variance: float) -> bool:
+        """Walk the load; learn the row as its kind (``_fit``) says: in full, clipped, or the load alone.
+
+        A row whose load is unknown reads (kM/J)*I = (kfr/J)*omega + M/J +
+        (a load step's transient): with the load free to step (a cutting
+        cycle, a conveyor) it cannot tell kM/J or kfr/J from the load (a load
+        step at a cruise learnt as kM/J made the 100 W servo's kM/J fall by
+        97 %), so it gives the load alone (``_load_alone``) and the fit does
+        not learn (False).  Before the fit knows kM/J, a commanded row is
+        learnt all the same, the first ones of a drive being all it has: with
+        its error clipped to ``LOAD_STEP_SIGMAS`` (a load step within it then
+        moves kM/J by about one standard error), and where the load is not
+        known (a move that did not start from rest) with M/J reopened to its
+        prior first, so that a load that stepped as the move began is taken
+        by the load, not by kM/J or kfr/J.  A row more than COUNTED_SIGMAS
+        off is not counted in the fit's residual variance: a change under
+        way, or a load step, would swell it, and with it the covariance that
+        measures the change, while the fit catches up (a row of the noise
+        model is that far off 3 times in 1000).
+        """
+        p, kind = fit.covariance, self._kind
         p[LOAD_INDEX][LOAD_INDEX] += self._load_walk
         self._learnt_value = self._y
-        if not self.commanded:
+        self._counted = True
+        if kind == _LOAD_ALONE:
             self._load_alone(fit, variance)
             return False
-        if self._y * self._y <= LOAD_STEP_SIGMAS * LOAD_STEP_SIGMAS * variance:
+        if kind == _REOPENED:
             for i in range(3):
                 if i != LOAD_INDEX:
                     p[i][LOAD_INDEX] = p[LOAD_INDEX][i] = 0.0
             p[LOAD_INDEX][LOAD_INDEX] = self._load_prior
-            return True
+        error, predicted = self._departure(fit, variance)
+        self._counted = error * error <= COUNTED_SIGMAS * COUNTED_SIGMAS * predicted
+        bound = LOAD_STEP_SIGMAS * sqrt(predicted)
+        if kind != _CLEAN and abs(error) > bound:
+            self._learnt_value = self._y - error + math.copysign(bound, error)
+        return True
+
+    def _departure(self, fit: RecursiveLeastSquares, variance: float) -> tuple[float, float]:
+        """The row's departure from ``fit``'s prediction, and that departure's variance (the row's own plus
+        the fit's uncertainty along it)."""
+        p, phi, theta = fit.covariance, self._phi, fit.theta
         predicted = variance
         for i in range(3):
             for j in range(3):
                 predicted += phi[i] * p[i][j] * phi[j]
-        prediction = phi[0] * fit.theta[0] + phi[1] * fit.theta[1] + phi[2] * fit.theta[2]
-        error = self._y - prediction
-        bound = LOAD_STEP_SIGMAS * sqrt(predicted)
-        if abs(error) > bound:
-            self._learnt_value = prediction + math.copysign(bound, error)
-        return True
+        return self._y - (phi[0] * theta[0] + phi[1] * theta[1] + phi[2] * theta[2]), predicted
 
     def _load_alone_row(self) -> bool:
-        """A row at a constant plan: the level is the slow fit as it was LEVEL_DELAY * LEVEL_SECONDS of the drive's
-        motion ago, not of its rarer accelerations (the level's own covariance says how much it knew then)."""
-        return not self.commanded
+        """A row that gave the load alone: the level is the slow fit as it was LEVEL_DELAY * LEVEL_SECONDS of the
+        drive's motion ago, not of its rarer learnt rows (the level's own covariance says how much it knew then)."""
+        return self._kind == _LOAD_ALONE
 
     def _load_alone(self, fit: RecursiveLeastSquares, variance: float) -> None:
         """The load that explains the row at the fit's kM/J and kfr/J, with its covariance; those two unchanged.
