@@ -28,9 +28,10 @@ not tell the parameters apart (a cruise at one speed and current).
   change of friction, the same torque at one speed, are told apart by the
   move's rows: ``_stepped``); so a change of J is learnt from the first
   ramp after it, and kfr/J from the cruises at different speeds.  Where
-  the load is not known, a row gives the load alone: at a constant plan a
+  the load is not known, a row at a constant plan gives the load alone (a
   load step's transient accelerates the drive too, and would be read as
-  kM/J (``MechanicalEstimate._fit``).
+  kM/J), a commanded one is learnt with the load reopened first and its
+  error clipped (``MechanicalEstimate._fit``).
 
 A change is the fast estimate's departure from the level: the slow fit as
 it was some seconds ago (``LEVEL_DELAY`` snapshots, one per
@@ -305,7 +306,7 @@ class MechanicalEstimate(ParameterEstimate):
         self.commanded = True  # whether the plan moved within the last row (or no plan is known)
         self._at_rest = False  # whether the plan stood at 0 over the last row
         self.anchored = False  # whether the load is known: measured at rest, no step seen since (_fit)
-        self._kind = _CLIPPED  # how _admit takes the row (_fit): _CLEAN, _CLIPPED or _LOAD_ALONE
+        self._kind = _CLIPPED  # how _admit takes the row (_fit): _CLEAN, _CLIPPED, _REOPENED or _LOAD_ALONE
         self._memory_rows = int(round(FAST_MEMORY / window.span))
         self._pending: list[list[float]] = []  # an anchored move's rows: [phi_0, phi_1, phi_2, y, var_fast, var_slow]
 
@@ -352,12 +353,11 @@ class MechanicalEstimate(ParameterEstimate):
         the load stepped somewhere in the move (a cut that starts at the end
         of a ramp, a conveyor's next load): its rows are learnt clipped, as
         before the fit knew kM/J, but for the last, in which the step most
-        likely fell.  Where
-        the load is not known every row gives the load alone.  Before the
-        fit knows kM/J, which the step test needs, a move's rows are learnt
-        at once with their error clipped: from rest with the load measured
-        there, elsewhere with the load reopened (``_admit``); the rows at a
-        constant plan give the load alone.
+        likely fell.  Where the load is not known, a row at a constant plan
+        gives the load alone and a commanded one is learnt at once with the
+        load reopened first and its error clipped (``_admit``); so is a
+        move's row from rest, with the load measured there, before the fit
+        knows kM/J, which the step test needs.
         """
         informed = self._informed()
         if self.commanded:
