@@ -171,6 +171,19 @@ def test_a_load_that_steps_at_the_end_of_a_ramp_is_no_friction():
     assert diagnosis.mechanical.fast.theta[KM_J_INDEX] == pytest.approx(true.kM / true.J, rel=0.05)
 
 
+def test_a_jam_let_go_as_a_move_begins_is_no_change_of_inertia():
+    # the demo's jam (--demo: the y axis held by 1.5 times its stall torque for 1 s): at rest the load read is the
+    # jam's hold, kM*I; let go as the next move begins, every row of that move departs alike from that load.  Taken
+    # for a change of friction (the likelier of a step at the move's end or a friction), the move was learnt in
+    # full, kM/J fell by 94 % and the drive raised J +58 % at 8.9 s, long after the jam
+    y = replace(load_profile(DRIVES / "y-axis.yaml"), frames=None)
+    stall = y.motor.kM * y.limits.current
+    tel = simulate(12.0, faults=[parse_fault(f"jam:{1.5 * stall:g}Nm@4.1s-5.1s")], profile=y)
+    diagnosis, events = diagnose(tel, y)
+    assert [e.kind for e in cause_raises(events)] == [FaultKind.LOAD]  # the overload, while jammed
+    assert diagnosis.mechanical.fast.theta[KM_J_INDEX] == pytest.approx(y.motor.kM / y.motor.J, rel=0.05)
+
+
 def test_the_servo_tells_kE_from_U0_on_its_first_short_ramp():
     # The servo's first ramp (0.1-0.13 s) is 3 electrical rows, held with the rows at rest before it until their
     # information passes the excitation test.  Dropped, they left kE to the cruise after, at one speed: kE went

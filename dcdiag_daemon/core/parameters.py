@@ -82,6 +82,10 @@ _CLEAN: Final = 0
 _CLIPPED: Final = 1
 _LOAD_ALONE: Final = 2
 _REOPENED: Final = 3  # clipped, the load reopened to its prior first
+# where the load stepped in an anchored move (MechanicalEstimate._stepped)
+_NO_STEP: Final = 0
+_STEP_AT_END: Final = 1
+_STEP_AT_START: Final = 2
 
 
 def _inflation(fit: RecursiveLeastSquares) -> float:
@@ -350,10 +354,10 @@ class MechanicalEstimate(ParameterEstimate):
         learnt in full too, so that kfr/J is learnt from cruises at different
         speeds (at one speed friction is a torque like a load: only a load
         known not to have stepped tells them apart).  If it does not agree,
-        the load stepped somewhere in the move (a cut that starts at the end
-        of a ramp, a conveyor's next load): its rows are learnt clipped, as
+        the load stepped in the move: at its end (a cut that starts where a
+        ramp ends, a conveyor's next load) its rows are learnt clipped, as
         before the fit knew kM/J, but for the last, in which the step most
-        likely fell.  Where the load is not known, a row at a constant plan
+        likely fell; as it began (a jam let go) they are dropped.  Where the load is not known, a row at a constant plan
         gives the load alone and a commanded one is learnt at once with the
         load reopened first and its error clipped (``_admit``); so is a
         move's row from rest, with the load measured there, before the fit
@@ -371,8 +375,10 @@ class MechanicalEstimate(ParameterEstimate):
                 self.anchored = False
             self._kind = _CLIPPED if self.anchored else _REOPENED
         else:
-            kept = self.anchored and informed and not self._stepped(var_fast)
-            self._learn_pending(_CLEAN if kept else _CLIPPED)
+            step = self._stepped(var_fast) if self.anchored and informed else _STEP_AT_END
+            kept = step == _NO_STEP
+            if step != _STEP_AT_START:  # a load that stepped as the move began spoilt every row of it
+                self._learn_pending(_CLEAN if kept else _CLIPPED)
             self._pending.clear()
             self.anchored = kept or self._at_rest
             # at rest the row measures the load afresh
@@ -387,45 +393,52 @@ class MechanicalEstimate(ParameterEstimate):
         return (self.learnt >= self._memory_rows and a > 0.0
                 and self.fast.covariance[KM_J_INDEX][KM_J_INDEX] <= (INFORMED_SHARE * a) ** 2)
 
-    def _stepped(self, variance: float) -> bool:
-        """Whether the load stepped between the move's start and the row just closed, at a constant plan.
+    def _stepped(self, variance: float) -> int:
+        """Whether, and where, the load stepped since the move's start, judged at the row just closed.
 
-        No: the row is within LOAD_STEP_SIGMAS of the fast fit's prediction.
-        Otherwise its departure is a load step or a change of friction, the
-        same torque at one speed; the move's rows tell them apart.  A load
-        that stepped at the move's end leaves them as predicted; a friction
-        that changed departs in all of them in proportion to their speed.
-        The likelier of the two (weighted least squares of the departures,
-        one free size each: the step's, or the change of kfr/J) decides; a
+        ``_NO_STEP``: the row is within LOAD_STEP_SIGMAS of the fast fit's
+        prediction, or its departure is a change of friction.  Otherwise a
+        load step and a change of friction, the same torque at one speed,
+        are told apart by the move's rows: a load that stepped at the move's
+        end leaves them as predicted (``_STEP_AT_END``: a cut that starts
+        where the ramp ends); one that stepped as the move began (a jam let
+        go, a cut that starts with the move) shifts them all alike
+        (``_STEP_AT_START``); a friction that changed shifts them in
+        proportion to their speed.  The likeliest of the three (weighted
+        least squares of the departures, one free size each) decides; a
         steady row with no move before it is a load step.
         """
         error, predicted = self._departure(self.fast, variance)
         if error * error <= LOAD_STEP_SIGMAS * LOAD_STEP_SIGMAS * predicted:
-            return False
-        # friction: departure_k = d * mean omega_k (phi_1 = -mean omega) in every row; the step: 0 in the move's rows
-        step_misfit = 0.0
-        fit_speed = error * -self._phi[1] / predicted  # sums for d, from the row just closed
-        fit_norm = self._phi[1] * self._phi[1] / predicted
-        departures: list[float] = []
+            return _NO_STEP
+        if not self._pending:
+            return _STEP_AT_END
         phi, y = list(self._phi), self._y
+        departures = [(error, predicted, phi[1])]  # (departure, its variance, -mean omega)
         for row in self._pending:
             self._phi[0], self._phi[1], self._phi[2], self._y = row[0], row[1], row[2], row[3]
             e, v = self._departure(self.fast, row[4])
-            departures.append(e)
-            departures.append(v)
-            step_misfit += e * e / v
-            fit_speed += e * -row[1] / v
-            fit_norm += row[1] * row[1] / v
+            departures.append((e, v, row[1]))
         self._phi[0], self._phi[1], self._phi[2] = phi
         self._y = y
-        if not self._pending or not fit_norm > 0.0:
-            return True
-        d = fit_speed / fit_norm
-        friction_misfit = (error + d * phi[1]) ** 2 / predicted
-        for k, row in enumerate(self._pending):
-            e, v = departures[2 * k], departures[2 * k + 1]
-            friction_misfit += (e + d * row[1]) ** 2 / v
-        return friction_misfit >= step_misfit
+        # each hypothesis's size by weighted least squares, then its misfit
+        speed_fit = speed_norm = level_fit = level_norm = 0.0
+        for e, v, minus_w in departures:
+            speed_fit += e * -minus_w / v
+            speed_norm += minus_w * minus_w / v
+            level_fit += e / v
+            level_norm += 1.0 / v
+        d = speed_fit / speed_norm if speed_norm > 0.0 else 0.0
+        c = level_fit / level_norm
+        friction = start = end = 0.0
+        for k, (e, v, minus_w) in enumerate(departures):
+            friction += (e + d * minus_w) ** 2 / v
+            start += (e - c) ** 2 / v
+            if k > 0:  # the step at the end takes the row just closed whole
+                end += e * e / v
+        if friction < end and friction < start:
+            return _NO_STEP
+        return _STEP_AT_START if start < end else _STEP_AT_END
 
     def _learn_pending(self, kind: int) -> None:
         """Learn the pending rows, in order, as ``kind``; the row just closed is kept for its own turn.
@@ -469,7 +482,10 @@ class MechanicalEstimate(ParameterEstimate):
         if kind == _LOAD_ALONE:
             self._load_alone(fit, variance)
             return False
-        if kind == _REOPENED:
+        # a commanded row without acceleration (its mean within LOAD_STEP_SIGMAS of the row's noise: a shaft
+        # held by a jam, a plan the drive did not follow) tells the load alone, whatever the load was before it
+        still = self._y * self._y <= LOAD_STEP_SIGMAS * LOAD_STEP_SIGMAS * variance
+        if kind == _REOPENED or kind == _CLIPPED and still:
             for i in range(3):
                 if i != LOAD_INDEX:
                     p[i][LOAD_INDEX] = p[LOAD_INDEX][i] = 0.0
