@@ -408,19 +408,15 @@ class MechanicalEstimate(ParameterEstimate):
         least squares of the departures, one free size each) decides; a
         steady row with no move before it is a load step.
         """
-        error, predicted = self._departure(self.fast, variance)
+        error, predicted = self._departure(self.fast, self._phi, self._y, variance)
         if error * error <= LOAD_STEP_SIGMAS * LOAD_STEP_SIGMAS * predicted:
             return _NO_STEP
         if not self._pending:
             return _STEP_AT_END
-        phi, y = list(self._phi), self._y
-        departures = [(error, predicted, phi[1])]  # (departure, its variance, -mean omega)
+        departures = [(error, predicted, self._phi[1])]  # (departure, its variance, -mean omega)
         for row in self._pending:
-            self._phi[0], self._phi[1], self._phi[2], self._y = row[0], row[1], row[2], row[3]
-            e, v = self._departure(self.fast, row[4])
+            e, v = self._departure(self.fast, row, row[3], row[4])
             departures.append((e, v, row[1]))
-        self._phi[0], self._phi[1], self._phi[2] = phi
-        self._y = y
         # each hypothesis's size by weighted least squares, then its misfit
         speed_fit = speed_norm = level_fit = level_norm = 0.0
         for e, v, minus_w in departures:
@@ -490,22 +486,23 @@ class MechanicalEstimate(ParameterEstimate):
                 if i != LOAD_INDEX:
                     p[i][LOAD_INDEX] = p[LOAD_INDEX][i] = 0.0
             p[LOAD_INDEX][LOAD_INDEX] = self._load_prior
-        error, predicted = self._departure(fit, variance)
+        error, predicted = self._departure(fit, self._phi, self._y, variance)
         self._counted = error * error <= COUNTED_SIGMAS * COUNTED_SIGMAS * predicted
         bound = LOAD_STEP_SIGMAS * sqrt(predicted)
         if kind != _CLEAN and abs(error) > bound:
             self._learnt_value = self._y - error + math.copysign(bound, error)
         return True
 
-    def _departure(self, fit: RecursiveLeastSquares, variance: float) -> tuple[float, float]:
-        """The row's departure from ``fit``'s prediction, and that departure's variance (the row's own plus
-        the fit's uncertainty along it)."""
-        p, phi, theta = fit.covariance, self._phi, fit.theta
+    @staticmethod
+    def _departure(fit: RecursiveLeastSquares, phi: list[float], y: float, variance: float) -> tuple[float, float]:
+        """A row's departure from ``fit``'s prediction (its regressors the first three of ``phi``, its value
+        ``y``), and that departure's variance (the row's own ``variance`` plus the fit's uncertainty along it)."""
+        p, theta = fit.covariance, fit.theta
         predicted = variance
         for i in range(3):
             for j in range(3):
                 predicted += phi[i] * p[i][j] * phi[j]
-        return self._y - (phi[0] * theta[0] + phi[1] * theta[1] + phi[2] * theta[2]), predicted
+        return y - (phi[0] * theta[0] + phi[1] * theta[1] + phi[2] * theta[2]), predicted
 
     def _load_alone_row(self) -> bool:
         """A row that gave the load alone: the level is the slow fit as it was LEVEL_DELAY * LEVEL_SECONDS of the

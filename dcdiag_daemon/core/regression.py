@@ -180,12 +180,12 @@ class Window:
         self.mechanical_regressors: list[float] = [math.nan, math.nan, math.nan]
         self.mechanical_value = math.nan
         self._steps = -1  # steps into the open window; -1: none open
-        self._current_start = self._current_last = self._speed_start = self._speed_last = math.nan
+        self._current_start = self._current_last = self._speed_last = math.nan
         self._current_integral = self._speed_integral = self._voltage_integral = 0.0
         self._voltage = math.nan
         # noise: variance of the integrals (sum of (trapezoid weight)^2 * variance) and of the end readings
         self._current_integral_var = self._speed_integral_var = 0.0
-        self._current_start_var = self._current_end_var = self._speed_start_var = self._speed_end_var = 0.0
+        self._current_start_var = self._current_end_var = self._speed_start_var = 0.0
         # the mechanical row's sums: value, mean I and mean omega (weighted), and its noise's quadratic form in b
         self._m_value = self._m_current = self._m_speed = 0.0
         self._m_value_var = self._m_cross_var = self._m_speed_var = self._m_current_var = 0.0
@@ -221,7 +221,7 @@ class Window:
             return False
         self._current_integral_var += half * half * var_i
         self._speed_integral_var += half * half * var_w
-        self._current_end_var, self._speed_end_var = var_i, var_w
+        self._current_end_var = var_i
         span = self.span
         self.electrical_regressors = electrical_row(self._current_start, current, self._current_integral,
                                                     self._speed_integral, span)
@@ -234,7 +234,7 @@ class Window:
     def _open(self, current: float, speed: float, voltage: float) -> None:
         self._steps = 0
         self._current_start = self._current_last = current
-        self._speed_start = self._speed_last = speed
+        self._speed_last = speed
         self._voltage = voltage
         half = 0.5 * self.step
         self._current_start_var = self.current_noise.variance(current)
